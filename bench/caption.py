@@ -27,11 +27,11 @@ from pathlib import Path
 import numpy as np
 import psutil
 
-from puffin4m import tables
-from puffin4m.config import CaptionConfig, PipelineConfig
-from puffin4m.panorama_io import encode_jpeg, read_panorama
+from puffin4m.engine import tables
+from puffin4m.engine.config import CaptionConfig, PipelineConfig
+from puffin4m.geometry.terms import photographic_terms
+from puffin4m.imaging.panorama_io import encode_jpeg, read_panorama
 from puffin4m.stages import caption
-from puffin4m.terms import photographic_terms
 
 from .common import CACHE_DIR, median, table, verdict
 from .panoramas import bench_panorama
@@ -59,25 +59,44 @@ def bench_views(count: int) -> Path:
         view_id = f"bench_{index:04d}"
         path = folder / "views" / f"{view_id}.jpg"
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_bytes(encode_jpeg(np.ascontiguousarray(rgb[y:y + CROP, x:x + CROP]), 90))
+        path.write_bytes(encode_jpeg(np.ascontiguousarray(rgb[y : y + CROP, x : x + CROP]), 90))
         roll, pitch = np.radians(rng.uniform(-45, 45, 2))
         vfov = math.radians(rng.uniform(20, 105))
         terms = photographic_terms(roll, pitch, vfov)
-        rows.append({"view_id": view_id, "pano_id": "bench", "view_index": index,
-                     "file": f"views/{view_id}.jpg", "roll": roll, "pitch": pitch, "yaw": 0.0,
-                     "vfov": vfov, "width": CROP, "height": CROP,
-                     "focal": CROP / 2 / math.tan(vfov / 2), "roll_term": terms["roll"],
-                     "pitch_term": terms["pitch"], "vfov_term": terms["vfov"],
-                     "vocabulary": "paper", "upsampling_factor": 1.0, "invalid_fraction": 0.0,
-                     "pano_width": rgb.shape[1], "pano_height": rgb.shape[0]})
+        rows.append(
+            {
+                "view_id": view_id,
+                "pano_id": "bench",
+                "view_index": index,
+                "file": f"views/{view_id}.jpg",
+                "roll": roll,
+                "pitch": pitch,
+                "yaw": 0.0,
+                "vfov": vfov,
+                "width": CROP,
+                "height": CROP,
+                "focal": CROP / 2 / math.tan(vfov / 2),
+                "roll_term": terms["roll"],
+                "pitch_term": terms["pitch"],
+                "vfov_term": terms["vfov"],
+                "vocabulary": "paper",
+                "upsampling_factor": 1.0,
+                "invalid_fraction": 0.0,
+                "pano_width": rgb.shape[1],
+                "pano_height": rgb.shape[0],
+            }
+        )
     tables.write_table(folder / "labels.parquet", rows, tables.LABELS)
     return folder
 
 
 def _start_server(latency: float) -> tuple[subprocess.Popen, str]:
     """The dry-run server in its own process; returns it and its base URL."""
-    process = subprocess.Popen([sys.executable, "-m", "puffin4m.vlm.server", "--port", "0",
-                                "--latency", str(latency)], stdout=subprocess.PIPE, text=True)
+    process = subprocess.Popen(
+        [sys.executable, "-m", "puffin4m.vlm.server", "--port", "0", "--latency", str(latency)],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     line = process.stdout.readline()
     if not line.startswith("serving chat completions at "):
         process.kill()
@@ -96,20 +115,26 @@ def _trial(render_folder: Path, server: subprocess.Popen, url: str, concurrency:
     server_process = psutil.Process(server.pid)
     with tempfile.TemporaryDirectory(dir=CACHE_DIR) as out:
         (Path(out) / "render").symlink_to(render_folder)
-        config = PipelineConfig(caption=dataclasses.replace(CaptionConfig(),
-                                                            concurrency=concurrency))
+        config = PipelineConfig(
+            caption=dataclasses.replace(CaptionConfig(), concurrency=concurrency)
+        )
         server_cpu = _cpu_seconds(server_process)
         wall, cpu = time.perf_counter(), time.process_time()
-        stats = caption.run(out, config, dict.fromkeys(("caption", "distill", "reasoning"), "m"),
-                            endpoint=url)
+        stats = caption.run(
+            out, config, dict.fromkeys(("caption", "distill", "reasoning"), "m"), endpoint=url
+        )
         wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
         server_cpu = _cpu_seconds(server_process) - server_cpu
     sent = stats["requests_sent"]
-    return {"requests": sent, "ok": sum(p["ok"] for p in stats["passes"].values()),
-            "wall_s": wall, "requests_per_s": sent / wall,
-            "client_cpu_ms_per_request": 1e3 * cpu / sent,
-            "server_cpu_ms_per_request": 1e3 * server_cpu / sent,
-            "load_average_1min": os.getloadavg()[0]}
+    return {
+        "requests": sent,
+        "ok": sum(p["ok"] for p in stats["passes"].values()),
+        "wall_s": wall,
+        "requests_per_s": sent / wall,
+        "client_cpu_ms_per_request": 1e3 * cpu / sent,
+        "server_cpu_ms_per_request": 1e3 * server_cpu / sent,
+        "load_average_1min": os.getloadavg()[0],
+    }
 
 
 def run(quick: bool) -> dict:
@@ -118,8 +143,10 @@ def run(quick: bool) -> dict:
     rounds = QUICK_ROUNDS if quick else ROUNDS
     servers = {latency: _start_server(latency) for _, latency, _, _ in SETTINGS}
     try:
-        trials = {name: [_trial(views, *servers[latency], concurrency) for _ in range(rounds)]
-                  for name, latency, concurrency, _ in SETTINGS}
+        trials = {
+            name: [_trial(views, *servers[latency], concurrency) for _ in range(rounds)]
+            for name, latency, concurrency, _ in SETTINGS
+        }
     finally:
         for process, _ in servers.values():
             process.terminate()
@@ -127,17 +154,43 @@ def run(quick: bool) -> dict:
     results = {"views": QUICK_VIEWS if quick else VIEWS, "rounds": rounds, "settings": {}}
     rows = []
     for name, latency, concurrency, target in SETTINGS:
-        summary = {k: median(t[k] for t in trials[name]) for k in (
-            "requests_per_s", "client_cpu_ms_per_request", "server_cpu_ms_per_request")}
-        results["settings"][name] = {"latency_s": latency, "concurrency": concurrency,
-                                     "target_requests_per_s": target, **summary,
-                                     "trials": trials[name]}
-        rows.append([name, concurrency, trials[name][0]["requests"],
-                     f"{summary['requests_per_s']:.0f}", f"{target:.0f}",
-                     f"{summary['client_cpu_ms_per_request']:.2f}",
-                     f"{summary['server_cpu_ms_per_request']:.2f}",
-                     verdict(summary["requests_per_s"] >= target)])
-    print(table(["setting", "concurrency", "requests", "requests/s", "target",
-                 "client cpu ms/req", "server cpu ms/req", ""], rows,
-                title=f"caption client against the local chat server (median of {rounds})"))
+        summary = {
+            k: median(t[k] for t in trials[name])
+            for k in ("requests_per_s", "client_cpu_ms_per_request", "server_cpu_ms_per_request")
+        }
+        results["settings"][name] = {
+            "latency_s": latency,
+            "concurrency": concurrency,
+            "target_requests_per_s": target,
+            **summary,
+            "trials": trials[name],
+        }
+        rows.append(
+            [
+                name,
+                concurrency,
+                trials[name][0]["requests"],
+                f"{summary['requests_per_s']:.0f}",
+                f"{target:.0f}",
+                f"{summary['client_cpu_ms_per_request']:.2f}",
+                f"{summary['server_cpu_ms_per_request']:.2f}",
+                verdict(summary["requests_per_s"] >= target),
+            ]
+        )
+    print(
+        table(
+            [
+                "setting",
+                "concurrency",
+                "requests",
+                "requests/s",
+                "target",
+                "client cpu ms/req",
+                "server cpu ms/req",
+                "",
+            ],
+            rows,
+            title=f"caption client against the local chat server (median of {rounds})",
+        )
+    )
     return results

@@ -62,8 +62,9 @@ def time_call(call: Callable[[], object]) -> Sample:
     return Sample(time.perf_counter() - wall, time.process_time() - cpu)
 
 
-def interleaved(trials: dict[Hashable, Callable[[], object]], repeats: int,
-                warmup: int = 1) -> dict[Hashable, list[Sample]]:
+def interleaved(
+    trials: dict[Hashable, Callable[[], object]], repeats: int, warmup: int = 1
+) -> dict[Hashable, list[Sample]]:
     """Run every trial once per round, in order, for warmup + repeats rounds (warmup discarded).
 
     Interleaving spreads the machine's load changes over all trials alike, so ratios taken
@@ -142,12 +143,14 @@ def table(headers: list[str], rows: list[list], title: str = "", left: int = 1) 
     widths = [max(len(row[i]) for row in cells) for i in range(len(headers))]
 
     def line(row):
-        return "  ".join(c.ljust(w) if i < left else c.rjust(w)
-                         for i, (c, w) in enumerate(zip(row, widths))).rstrip()
+        return "  ".join(
+            c.ljust(w) if i < left else c.rjust(w) for i, (c, w) in enumerate(zip(row, widths))
+        ).rstrip()
 
     rule = "  ".join("-" * w for w in widths)
-    return "\n".join(([title] if title else []) + [line(cells[0]), rule]
-                     + [line(row) for row in cells[1:]])
+    return "\n".join(
+        ([title] if title else []) + [line(cells[0]), rule] + [line(row) for row in cells[1:]]
+    )
 
 
 def write_results(section: str, results: dict) -> Path:

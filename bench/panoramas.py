@@ -2,7 +2,7 @@
 
 The real photo comes from /work/shared/panoramas when that folder exists. The 8192 version is
 the photo upscaled with cv2.INTER_CUBIC and stored as a quality-95 JPEG in bench/.cache, so every
-run decodes the same file. Without the shared folder, puffin4m.synth.room(width) is rendered
+run decodes the same file. Without the shared folder, puffin4m.imaging.synth.room(width) is rendered
 once per width instead (slower to create, same role).
 """
 
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import cv2
 
-from puffin4m.panorama_io import probe, read_panorama, write_image
+from puffin4m.imaging.panorama_io import probe, read_panorama, write_image
 
 from .common import CACHE_DIR
 
@@ -39,8 +39,8 @@ def _photo(width: int) -> Path:
 
 
 def _synthetic(width: int) -> Path:
-    """puffin4m.synth.room(width), 8-bit sRGB, cached."""
-    from puffin4m import synth  # only needed without the shared photos
+    """puffin4m.imaging.synth.room(width), 8-bit sRGB, cached."""
+    from puffin4m.imaging import synth
 
     path = CACHE_DIR / f"synth_room_{width}.jpg"
     if not path.is_file():

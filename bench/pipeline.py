@@ -18,19 +18,25 @@ RECIPE = ROOT / "pipelines" / "puffin4m.toml"
 def _cli(*args: object) -> float:
     """Run `python -m puffin4m ...`; wall seconds."""
     start = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "puffin4m", *map(str, args)], check=True,
-                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    subprocess.run(
+        [sys.executable, "-m", "puffin4m", *map(str, args)],
+        check=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     return time.perf_counter() - start
 
 
 def _synthetic_panoramas(folder: Path, count: int, width: int = 1024) -> Path:
     """count synthetic rooms and outdoor scenes (JPEGs, width x width/2)."""
-    code = ("import sys; from pathlib import Path; from puffin4m import synth; "
-            "from puffin4m.panorama_io import write_image\n"
-            "folder, count, width = Path(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])\n"
-            "for i in range(count):\n"
-            "    scene = synth.room if i % 2 else synth.outdoor\n"
-            "    write_image(folder / f'synth_{i:04d}.jpg', synth.to_srgb8(scene(width, i)))\n")
+    code = (
+        "import sys; from pathlib import Path; from puffin4m import synth; "
+        "from puffin4m.imaging.panorama_io import write_image\n"
+        "folder, count, width = Path(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])\n"
+        "for i in range(count):\n"
+        "    scene = synth.room if i % 2 else synth.outdoor\n"
+        "    write_image(folder / f'synth_{i:04d}.jpg', synth.to_srgb8(scene(width, i)))\n"
+    )
     folder.mkdir(parents=True, exist_ok=True)
     subprocess.run([sys.executable, "-c", code, str(folder), str(count), str(width)], check=True)
     return folder
@@ -38,16 +44,30 @@ def _synthetic_panoramas(folder: Path, count: int, width: int = 1024) -> Path:
 
 def throughput(work: Path, quick: bool) -> dict:
     """Panoramas per second of `puffin4m run` (full recipe) with 1 and 2 workers."""
-    panoramas = SHARED_PANORAMAS if SHARED_PANORAMAS.is_dir() else _synthetic_panoramas(
-        work / "synthetic", 8)
+    panoramas = (
+        SHARED_PANORAMAS
+        if SHARED_PANORAMAS.is_dir()
+        else _synthetic_panoramas(work / "synthetic", 8)
+    )
     count = sum(1 for p in panoramas.iterdir() if p.suffix.lower() in (".jpg", ".png", ".hdr"))
     rows = {}
     for workers in (1, 2):
         times = []
         for repeat in range(1 if quick else 2):
             out = work / f"run-{workers}-{repeat}"
-            times.append(_cli("run", "--pano-dir", panoramas, "--out", out, "--config", RECIPE,
-                              "--workers", workers))
+            times.append(
+                _cli(
+                    "run",
+                    "--pano-dir",
+                    panoramas,
+                    "--out",
+                    out,
+                    "--config",
+                    RECIPE,
+                    "--workers",
+                    workers,
+                )
+            )
             shutil.rmtree(out)
         rows[workers] = min(times)
     print(f"whole pipeline on {count} panoramas ({panoramas}), recipe {RECIPE.name}:")
@@ -59,7 +79,7 @@ def throughput(work: Path, quick: bool) -> dict:
 
 def shard_writing(work: Path) -> dict:
     """The shards stage (planning, json, tar, indexes) against `tar` writing the same members."""
-    from puffin4m.config import load_config
+    from puffin4m.engine.config import load_config
     from puffin4m.stages import shards
 
     panoramas = _synthetic_panoramas(work / "shard-input", 12, width=2048)
@@ -78,9 +98,11 @@ def shard_writing(work: Path) -> dict:
     subprocess.run(["tar", "-cf", work / "plain.tar", "-C", members, "."], check=True)
     plain = time.perf_counter() - start
     mb = size / 1e6
-    print(f"shard writing, {mb:.0f} MB of members: puffin4m shards stage {ours:.2f} s "
-          f"({mb / ours:.0f} MB/s), tar -cf {plain:.2f} s ({mb / plain:.0f} MB/s): "
-          f"{ours / plain:.1f}x tar's time")
+    print(
+        f"shard writing, {mb:.0f} MB of members: puffin4m shards stage {ours:.2f} s "
+        f"({mb / ours:.0f} MB/s), tar -cf {plain:.2f} s ({mb / plain:.0f} MB/s): "
+        f"{ours / plain:.1f}x tar's time"
+    )
     return {"megabytes": mb, "ours_s": ours, "tar_s": plain, "ratio": ours / plain}
 
 
@@ -90,22 +112,43 @@ def memory(work: Path, quick: bool) -> dict:
     peaks = {}
     for count in counts:
         panoramas = _synthetic_panoramas(work / f"memory-{count}", count)
-        code = ("import resource, sys, subprocess\n"
-                "subprocess.run([sys.executable, '-m', 'puffin4m', *sys.argv[1:]], check=True,"
-                " stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)\n"
-                "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)")
-        result = subprocess.run([sys.executable, "-c", code, "run", "--pano-dir", panoramas,
-                                 "--out", work / f"memory-out-{count}", "--config", RECIPE],
-                                check=True, capture_output=True, text=True)
+        code = (
+            "import resource, sys, subprocess\n"
+            "subprocess.run([sys.executable, '-m', 'puffin4m', *sys.argv[1:]], check=True,"
+            " stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)\n"
+            "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)"
+        )
+        result = subprocess.run(
+            [
+                sys.executable,
+                "-c",
+                code,
+                "run",
+                "--pano-dir",
+                panoramas,
+                "--out",
+                work / f"memory-out-{count}",
+                "--config",
+                RECIPE,
+            ],
+            check=True,
+            capture_output=True,
+            text=True,
+        )
         peaks[count] = int(result.stdout.split()[-1]) / 1024.0
     low, high = counts
-    print(f"peak memory of a 1-worker run: {low} panoramas {peaks[low]:.0f} MB, "
-          f"{high} panoramas {peaks[high]:.0f} MB: ratio {peaks[high] / peaks[low]:.2f}")
+    print(
+        f"peak memory of a 1-worker run: {low} panoramas {peaks[low]:.0f} MB, "
+        f"{high} panoramas {peaks[high]:.0f} MB: ratio {peaks[high] / peaks[low]:.2f}"
+    )
     return {"peak_mb": peaks, "ratio": peaks[high] / peaks[low]}
 
 
 def run(quick: bool) -> dict:
     with tempfile.TemporaryDirectory(prefix="puffin4m-bench-") as tmp:
         work = Path(tmp)
-        return {"throughput": throughput(work, quick), "shard_writing": shard_writing(work),
-                "memory": memory(work, quick)}
+        return {
+            "throughput": throughput(work, quick),
+            "shard_writing": shard_writing(work),
+            "memory": memory(work, quick),
+        }

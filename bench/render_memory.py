@@ -18,7 +18,7 @@ import re
 import subprocess
 import sys
 
-from puffin4m.panorama_io import probe
+from puffin4m.imaging.panorama_io import probe
 
 from .common import REPO_DIR, pin_threads, table, verdict
 from .render_methods import METHODS, VIEWS, bench_cameras, crop_panorama
@@ -37,25 +37,48 @@ def run(path: str) -> dict:
     rows = []
     for name, m in methods.items():
         m["multiple"] = m["peak_extra_bytes"] / decoded
-        rows.append([name, f"{m['peak_extra_bytes'] / MB:.0f}", f"{m['multiple']:.2f}",
-                     f"{m['decode_peak_extra_bytes'] / decoded:.2f}",
-                     f"{m['views_peak_extra_bytes'] / decoded:.2f}",
-                     f"<= {TARGET:g}x" if name == OURS else "",
-                     verdict(m["multiple"] <= TARGET) if name == OURS else "(reference)"])
-    title = (f"render worker peak memory: {VIEWS} views of {info.width}x{info.height}, fresh "
-             f"process, peak RSS minus RSS after imports "
-             f"(decoded panorama = {decoded / MB:.0f} MB)")
-    headers = ["method", "peak extra MB", "x decoded", "decode phase x", "views phase x",
-               "target", ""]
+        rows.append(
+            [
+                name,
+                f"{m['peak_extra_bytes'] / MB:.0f}",
+                f"{m['multiple']:.2f}",
+                f"{m['decode_peak_extra_bytes'] / decoded:.2f}",
+                f"{m['views_peak_extra_bytes'] / decoded:.2f}",
+                f"<= {TARGET:g}x" if name == OURS else "",
+                verdict(m["multiple"] <= TARGET) if name == OURS else "(reference)",
+            ]
+        )
+    title = (
+        f"render worker peak memory: {VIEWS} views of {info.width}x{info.height}, fresh "
+        f"process, peak RSS minus RSS after imports "
+        f"(decoded panorama = {decoded / MB:.0f} MB)"
+    )
+    headers = [
+        "method",
+        "peak extra MB",
+        "x decoded",
+        "decode phase x",
+        "views phase x",
+        "target",
+        "",
+    ]
     print(table(headers, rows, title))
-    return {"panorama": str(path), "decoded_bytes": decoded, "target_multiple": TARGET,
-            "methods": methods}
+    return {
+        "panorama": str(path),
+        "decoded_bytes": decoded,
+        "target_multiple": TARGET,
+        "methods": methods,
+    }
 
 
 def _in_subprocess(method: str, path: str) -> dict:
     """Run the worker below in a fresh interpreter and parse its JSON line."""
-    done = subprocess.run([sys.executable, "-m", "bench.render_memory", method, str(path)],
-                          cwd=REPO_DIR, capture_output=True, text=True)
+    done = subprocess.run(
+        [sys.executable, "-m", "bench.render_memory", method, str(path)],
+        cwd=REPO_DIR,
+        capture_output=True,
+        text=True,
+    )
     if done.returncode != 0:
         raise RuntimeError(f"memory worker for {method!r} failed:\n{done.stderr}")
     return json.loads(done.stdout.strip().splitlines()[-1])
@@ -76,10 +99,12 @@ def _reset_peak() -> None:
 def _split_at_views(method, peaks: dict):
     """`method` that first records the peak so far (the decode) and restarts the high-water
     mark, so the views' own peak (decoded panorama included) is measured separately."""
+
     def views(image, cameras):
         peaks["decode"] = _status_bytes("VmHWM")
         _reset_peak()
         yield from method(image, cameras)
+
     return views
 
 
@@ -93,10 +118,12 @@ def measure(method: str, path: str) -> dict:
     peaks = {}
     crop_panorama(path, cameras, _split_at_views(METHODS[method], peaks))
     peaks["views"] = _status_bytes("VmHWM")
-    return {"baseline_rss_bytes": baseline,
-            "peak_extra_bytes": max(peaks.values()) - baseline,
-            "decode_peak_extra_bytes": peaks["decode"] - baseline,
-            "views_peak_extra_bytes": peaks["views"] - baseline}
+    return {
+        "baseline_rss_bytes": baseline,
+        "peak_extra_bytes": max(peaks.values()) - baseline,
+        "decode_peak_extra_bytes": peaks["decode"] - baseline,
+        "views_peak_extra_bytes": peaks["views"] - baseline,
+    }
 
 
 if __name__ == "__main__":

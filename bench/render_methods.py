@@ -4,7 +4,7 @@
 decode it, turn it into views with `method(image, cameras)`, JPEG-encode every view and build
 its label row. Only the method differs between the compared renderers:
 
-- "ours": puffin4m.renderer.render_views (latitude-compensated pyramid, per-pixel level).
+- "ours": puffin4m.imaging.renderer.render_views (latitude-compensated pyramid, per-pixel level).
 - "py360convert": py360convert.e2p per view, bilinear (no anti-aliasing).
 - "geocalib": GeoCalib's dataset-script approach: per view, the whole panorama is INTER_AREA
   resized so that one panorama pixel matches one crop pixel at the view centre, then one
@@ -24,10 +24,10 @@ import numpy as np
 import py360convert
 from py360convert.utils import EquirecSampler
 
-from puffin4m.camera import Camera
-from puffin4m.config import RenderConfig
-from puffin4m.panorama_io import encode_jpeg, read_panorama
-from puffin4m.renderer import render_views
+from puffin4m.engine.config import RenderConfig
+from puffin4m.geometry.camera import Camera
+from puffin4m.imaging.panorama_io import encode_jpeg, read_panorama
+from puffin4m.imaging.renderer import render_views
 from puffin4m.stages.render import label_row, panorama_image
 
 VIEWS = 16
@@ -42,23 +42,34 @@ Method = Callable[[np.ndarray, list[Camera]], Iterator[np.ndarray]]
 
 
 def bench_cameras(count: int = VIEWS, size: int = CROP_SIZE) -> list[Camera]:
-    """`count` cameras drawn as puffin4m.sampling does, uniform in the Puffin-4M ranges of
+    """`count` cameras drawn as puffin4m.geometry.sampling does, uniform in the Puffin-4M ranges of
     RenderConfig (roll and pitch U[-45, 45] deg, vfov U[20, 105] deg, yaw U[0, 360) deg), but
     from the bench's own fixed generator: the set (hence the work) must not change when the
     package's seeding does, or runs could not be compared."""
     rng = np.random.default_rng(SEED)
     ranges = RenderConfig().ranges
-    roll, pitch, vfov, yaw = (rng.uniform(*ranges[name], size=count)
-                              for name in ("roll", "pitch", "vfov", "yaw"))
-    return [Camera(float(r), float(p), float(y), float(v), size, size)
-            for r, p, y, v in zip(roll, pitch, np.mod(yaw, 2.0 * np.pi), vfov)]
+    roll, pitch, vfov, yaw = (
+        rng.uniform(*ranges[name], size=count) for name in ("roll", "pitch", "vfov", "yaw")
+    )
+    return [
+        Camera(float(r), float(p), float(y), float(v), size, size)
+        for r, p, y, v in zip(roll, pitch, np.mod(yaw, 2.0 * np.pi), vfov)
+    ]
 
 
 def camera_table(cameras: list[Camera]) -> list[dict]:
     """The cameras in degrees, for the results file."""
-    return [{"roll": math.degrees(c.roll), "pitch": math.degrees(c.pitch),
-             "yaw": math.degrees(c.yaw), "vfov": math.degrees(c.vfov),
-             "width": c.width, "height": c.height} for c in cameras]
+    return [
+        {
+            "roll": math.degrees(c.roll),
+            "pitch": math.degrees(c.pitch),
+            "yaw": math.degrees(c.yaw),
+            "vfov": math.degrees(c.vfov),
+            "width": c.width,
+            "height": c.height,
+        }
+        for c in cameras
+    ]
 
 
 def crop_panorama(path, cameras: list[Camera], method: Method) -> int:
@@ -95,15 +106,18 @@ def geocalib_views(image: np.ndarray, cameras: list[Camera]) -> Iterator[np.ndar
     """Per view: INTER_AREA resize of the whole panorama to geocalib_resolution, then remap."""
     for camera in cameras:
         height = geocalib_resolution(image.shape[0], camera)
-        resized = image if height is None else cv2.resize(
-            image, (2 * height, height), interpolation=cv2.INTER_AREA)
+        resized = (
+            image
+            if height is None
+            else cv2.resize(image, (2 * height, height), interpolation=cv2.INTER_AREA)
+        )
         yield bilinear(resized, camera)
 
 
 def py360convert_views(image: np.ndarray, cameras: list[Camera]) -> Iterator[np.ndarray]:
     """py360convert.e2p per view, bilinear.
 
-    Mapping of our camera (DESIGN.md section 2) onto e2p's arguments, as documented there:
+    Mapping of our camera (docs/conventions.md) onto e2p's arguments, as documented there:
     fov_deg = (horizontal fov from vfov and the aspect, vfov); u_deg = yaw wrapped to
     [-180, 180) ("+ right"); v_deg = pitch ("+ up"); in_rot_deg = roll; out_hw = (h, w).
     The sign of e2p's in-plane rotation is not checked against ours: only the work matters here.

@@ -17,9 +17,9 @@ import math
 
 import numpy as np
 
-from puffin4m.camera import Camera
-from puffin4m.renderer import render_views
-from puffin4m.synth import checkerboard
+from puffin4m.geometry.camera import Camera
+from puffin4m.imaging.renderer import render_views
+from puffin4m.imaging.synth import checkerboard
 
 from .common import table, verdict
 from .render_methods import CROP_SIZE, bilinear
@@ -35,20 +35,30 @@ MIN_CONTRAST = 0.90
 
 def run() -> dict:
     """Every board at both pitches, ours and plain bilinear; print the table, return results."""
-    cameras = [Camera(0.0, math.radians(p), 0.0, math.radians(VFOV_DEG), CROP_SIZE, CROP_SIZE)
-               for p in PITCHES_DEG]
-    renders = {square: _views(checkerboard(BOARD_WIDTH, square), cameras)
-               for square in FINE + (COARSE,)}
+    cameras = [
+        Camera(0.0, math.radians(p), 0.0, math.radians(VFOV_DEG), CROP_SIZE, CROP_SIZE)
+        for p in PITCHES_DEG
+    ]
+    renders = {
+        square: _views(checkerboard(BOARD_WIDTH, square), cameras) for square in FINE + (COARSE,)
+    }
     results = [_scores(renders, index, pitch) for index, pitch in enumerate(PITCHES_DEG)]
     print(_table(results))
-    return {"board_width": BOARD_WIDTH, "vfov_deg": VFOV_DEG, "max_std": MAX_STD,
-            "min_contrast": MIN_CONTRAST, "views": results}
+    return {
+        "board_width": BOARD_WIDTH,
+        "vfov_deg": VFOV_DEG,
+        "max_std": MAX_STD,
+        "min_contrast": MIN_CONTRAST,
+        "views": results,
+    }
 
 
 def _views(board: np.ndarray, cameras: list[Camera]) -> dict[str, list[np.ndarray]]:
     """Ours and plain bilinear views of one board; ours gets a copy (it filters in place)."""
-    return {"ours": list(render_views(board.copy(), cameras)),
-            "bilinear": [bilinear(board, camera) for camera in cameras]}
+    return {
+        "ours": list(render_views(board.copy(), cameras)),
+        "bilinear": [bilinear(board, camera) for camera in cameras],
+    }
 
 
 def _scores(renders: dict, index: int, pitch: float) -> dict:
@@ -58,8 +68,10 @@ def _scores(renders: dict, index: int, pitch: float) -> dict:
         for square in FINE:
             scores[f"std_{square}px_{method}"] = _std(renders[square][method][index])
         scores[f"contrast_{method}"] = _contrast(renders[COARSE][method][index])
-    scores["pass"] = bool(all(scores[f"std_{s}px_ours"] <= MAX_STD for s in FINE)
-                          and scores["contrast_ours"] >= MIN_CONTRAST)
+    scores["pass"] = bool(
+        all(scores[f"std_{s}px_ours"] <= MAX_STD for s in FINE)
+        and scores["contrast_ours"] >= MIN_CONTRAST
+    )
     return scores
 
 
@@ -73,12 +85,17 @@ def _table(results: list[dict]) -> str:
         row = [f"{r['pitch_deg']:g}"]
         for square in FINE:
             row += [f"{r[f'std_{square}px_ours']:.2f}", f"{r[f'std_{square}px_bilinear']:.2f}"]
-        row += [f"{100 * r['contrast_ours']:.1f}%", f"{100 * r['contrast_bilinear']:.1f}%",
-                verdict(r["pass"])]
+        row += [
+            f"{100 * r['contrast_ours']:.1f}%",
+            f"{100 * r['contrast_bilinear']:.1f}%",
+            verdict(r["pass"]),
+        ]
         rows.append(row)
-    title = (f"render anti-aliasing: {CROP_SIZE}x{CROP_SIZE} views, vfov {VFOV_DEG:g} deg, of "
-             f"{BOARD_WIDTH}x{BOARD_WIDTH // 2} checkerboards (ours targets: std <= {MAX_STD:g}, "
-             f"contrast kept >= {100 * MIN_CONTRAST:g}%)")
+    title = (
+        f"render anti-aliasing: {CROP_SIZE}x{CROP_SIZE} views, vfov {VFOV_DEG:g} deg, of "
+        f"{BOARD_WIDTH}x{BOARD_WIDTH // 2} checkerboards (ours targets: std <= {MAX_STD:g}, "
+        f"contrast kept >= {100 * MIN_CONTRAST:g}%)"
+    )
     return table(headers, rows, title)
 
 

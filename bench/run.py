@@ -21,7 +21,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # `bench` as a package
 
-from bench.common import pin_thread_env  # noqa: E402  (stdlib only: numpy is not loaded yet)
+from bench.common import pin_thread_env
 
 pin_thread_env()
 
@@ -72,8 +72,10 @@ def _run_section(name: str, quick: bool, write_results) -> bool:
 def _machine_line() -> str:
     """What the numbers were measured on, including how busy the machine was."""
     load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
-    return (f"puffin4m bench: {platform.machine()}, {os.cpu_count()} cpus, load average {load}, "
-            f"Python {platform.python_version()}, 1 thread per library")
+    return (
+        f"puffin4m bench: {platform.machine()}, {os.cpu_count()} cpus, load average {load}, "
+        f"Python {platform.python_version()}, 1 thread per library"
+    )
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """puffin4m: camera-centric vision-language-camera datasets from 360-degree panoramas.
 
-The camera conventions live in `puffin4m.camera`; the stages in `puffin4m.stages`.
+The camera conventions live in `puffin4m.geometry.camera`; the stages in `puffin4m.stages`.
 """
 
 from importlib.metadata import PackageNotFoundError, version

@@ -1,5 +1,5 @@
 """`python -m puffin4m` runs the command line."""
 
-from .cli import main
+from puffin4m.cli import main
 
 main()

@@ -14,10 +14,19 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import chunks, tables
-from .config import PipelineConfig
-from .executor import Executor
-from .stages import aesthetic, align, caption, ingest, perspective_field, render, shards, split
+from puffin4m.engine import chunks, tables
+from puffin4m.engine.config import PipelineConfig
+from puffin4m.engine.executor import Executor
+from puffin4m.stages import (
+    aesthetic,
+    align,
+    caption,
+    ingest,
+    perspective_field,
+    render,
+    shards,
+    split,
+)
 
 
 @dataclass(frozen=True)
@@ -30,9 +39,15 @@ class ModelEndpoint:
     api_key: str | None = None
 
 
-def run(pano_dir: str | Path, out: str | Path, config: PipelineConfig,
-        executor: Executor = Executor(), shard: tuple[int, int] | None = None,
-        retry_failed: bool = False, model: ModelEndpoint | None = None) -> dict:
+def run(
+    pano_dir: str | Path,
+    out: str | Path,
+    config: PipelineConfig,
+    executor: Executor = Executor(),
+    shard: tuple[int, int] | None = None,
+    retry_failed: bool = False,
+    model: ModelEndpoint | None = None,
+) -> dict:
     """Ingest, split, render, perspective-field (when stored), then without --shard the merges,
     the captions (with a model endpoint), the aesthetic scores (by the model's caption pass
     model with an endpoint, else by the offline scorer) and the shards."""
@@ -43,16 +58,31 @@ def run(pano_dir: str | Path, out: str | Path, config: PipelineConfig,
     summary["render"] = render.run(out, config, executor, shard, retry_failed)
     if config.perspective_field.store:
         summary["perspective_field"] = perspective_field.run(
-            out, config, executor, shard, config.perspective_field.dtype)
+            out, config, executor, shard, config.perspective_field.dtype
+        )
     if shard is None and model is not None:
-        summary["caption"] = caption.run(out, config, model.models, endpoint=model.url,
-                                         api_key=model.api_key, retry_failed=retry_failed)
+        summary["caption"] = caption.run(
+            out,
+            config,
+            model.models,
+            endpoint=model.url,
+            api_key=model.api_key,
+            retry_failed=retry_failed,
+        )
     if shard is None:
         summary["aesthetic"] = (
-            aesthetic.run(out, config, executor, endpoint=model.url,
-                          model=aesthetic.scoring_model(model.models), api_key=model.api_key,
-                          retry_failed=retry_failed)
-            if model is not None else aesthetic.run(out, config, executor))
+            aesthetic.run(
+                out,
+                config,
+                executor,
+                endpoint=model.url,
+                model=aesthetic.scoring_model(model.models),
+                api_key=model.api_key,
+                retry_failed=retry_failed,
+            )
+            if model is not None
+            else aesthetic.run(out, config, executor)
+        )
         summary["shards"] = shards.run(out, config, executor)
     return summary
 
@@ -68,20 +98,36 @@ def status(out: str | Path, config: PipelineConfig) -> dict:
     if not ingest.table_path(out).exists():
         return {"ingest": {"state": "pending"}}
     rejected = ingest.failures(out)
-    report["ingest"] = {"state": "done", "ok": len(ingest.panoramas(out)),
-                        "failed": len(rejected),
-                        "reasons": Counter(reason_kind(r, i.path) for i, r in rejected)}
+    report["ingest"] = {
+        "state": "done",
+        "ok": len(ingest.panoramas(out)),
+        "failed": len(rejected),
+        "reasons": Counter(reason_kind(r, i.path) for i, r in rejected),
+    }
     planned = render.plan(out, config)
     report["render"] = _chunk_report(render.chunks_dir(out), planned)
     if config.perspective_field.store:
         report["perspective_field"] = _chunk_report(perspective_field.chunks_dir(out), planned)
-    for stage, path in (("align", align.table_path(out)), ("caption", caption.table_path(out)),
-                        ("aesthetic", aesthetic.labels_path(out))):
+    for stage, path in (
+        ("align", align.table_path(out)),
+        ("caption", caption.table_path(out)),
+        ("aesthetic", aesthetic.labels_path(out)),
+    ):
         report[stage] = _table_report(path)
     plans = sorted(shards.stage_dir(out).glob("*.wids.json"))
-    report["shards"] = ({"state": "done", **{p.name.split(".")[0]: sum(
-        s["nsamples"] for s in json.loads(p.read_text())["shardlist"]) for p in plans}}
-        if plans else {"state": "pending"})
+    report["shards"] = (
+        {
+            "state": "done",
+            **{
+                p.name.split(".")[0]: sum(
+                    s["nsamples"] for s in json.loads(p.read_text())["shardlist"]
+                )
+                for p in plans
+            },
+        }
+        if plans
+        else {"state": "pending"}
+    )
     return report
 
 
@@ -97,16 +143,24 @@ def _table_report(path: Path) -> dict:
 
 def _chunk_report(folder: Path, planned: list[chunks.Chunk]) -> dict:
     done = [c for c in planned if (folder / c.chunk_id / chunks.MANIFEST).is_file()]
-    report = {"state": "done" if len(done) == len(planned) else "pending",
-              "chunks_done": len(done), "chunks_pending": len(planned) - len(done)}
+    report = {
+        "state": "done" if len(done) == len(planned) else "pending",
+        "chunks_done": len(done),
+        "chunks_pending": len(planned) - len(done),
+    }
     statuses = [folder / c.chunk_id / "status.parquet" for c in done]
     statuses = [p for p in statuses if p.is_file()]
     if statuses:
         rows = tables.concat_tables(statuses, tables.RENDER_STATUS, ["path"]).to_pylist()
         counts = Counter(r["status"] for r in rows)
-        report.update(ok=counts.pop("ok", 0), failed=counts.pop("failed", 0), **counts,
-                      reasons=Counter(reason_kind(r["reason"], r["path"])
-                                      for r in rows if r["status"] != "ok"))
+        report.update(
+            ok=counts.pop("ok", 0),
+            failed=counts.pop("failed", 0),
+            **counts,
+            reasons=Counter(
+                reason_kind(r["reason"], r["path"]) for r in rows if r["status"] != "ok"
+            ),
+        )
     return report
 
 

@@ -13,24 +13,35 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from puffin4m import aesthetics, synth, tables, texts
-from puffin4m.aesthetics import CRITERIA, OFFLINE_SCORER, parse_score, preference_order, vote
 from puffin4m.cli import main
-from puffin4m.config import CaptionConfig, PipelineConfig, RenderConfig, RunConfig
-from puffin4m.panorama_io import write_image
-from puffin4m.prompts import load_prompt
+from puffin4m.engine import tables
+from puffin4m.engine.config import CaptionConfig, PipelineConfig, RenderConfig, RunConfig
+from puffin4m.geometry.terms import load_vocabulary
+from puffin4m.imaging import synth
+from puffin4m.imaging.panorama_io import write_image
 from puffin4m.stages import aesthetic, ingest, render
-from puffin4m.terms import load_vocabulary
-from puffin4m.vlm.passes import PASSES, judge
+from puffin4m.stages.aesthetic import OFFLINE_SCORER, preference_order, vote
+from puffin4m.text import formats
+from puffin4m.text.passes import CRITERIA, PASSES, judge, parse_score
+from puffin4m.text.prompts import load_prompt
 from puffin4m.vlm.requests import chat_body
 from puffin4m.vlm.server import ChatServer, FaultPlan, completion_response, dry_run_answer
 
 CONFIG = PipelineConfig(
     pipeline=RunConfig(chunk_digits=1),
-    render=RenderConfig(width=64, height=48, min_views=1, max_views=1, cross_view_targets=0,
-                        photography_groups=2, photography_neighbours=4),
-    caption=CaptionConfig(concurrency=8, max_attempts=2, timeout_s=5.0, backoff_s=0.01,
-                          max_backoff_s=0.05))
+    render=RenderConfig(
+        width=64,
+        height=48,
+        min_views=1,
+        max_views=1,
+        cross_view_targets=0,
+        photography_groups=2,
+        photography_neighbours=4,
+    ),
+    caption=CaptionConfig(
+        concurrency=8, max_attempts=2, timeout_s=5.0, backoff_s=0.01, max_backoff_s=0.05
+    ),
+)
 MODEL = "dry-run"
 
 
@@ -58,11 +69,25 @@ def fresh_copy(rendered, tmp_path):
 
 # ---- answers ---------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("answer, score", [
-    ("7", 7), (" 10\n", 10), ("Score: 8.", 8), ("6/10", 6), ("9 out of 10", 9), ("**3**", 3),
-    ("", None), ("A fine photograph.", None), ("7.5", None), ("0", None), ("11", None),
-    ("between 6 and 7", None), ("On a 1-10 scale: 7", None),
-])
+
+@pytest.mark.parametrize(
+    "answer, score",
+    [
+        ("7", 7),
+        (" 10\n", 10),
+        ("Score: 8.", 8),
+        ("6/10", 6),
+        ("9 out of 10", 9),
+        ("**3**", 3),
+        ("", None),
+        ("A fine photograph.", None),
+        ("7.5", None),
+        ("0", None),
+        ("11", None),
+        ("between 6 and 7", None),
+        ("On a 1-10 scale: 7", None),
+    ],
+)
 def test_an_answer_is_one_integer_from_1_to_10(answer, score):
     assert parse_score(answer) == score
 
@@ -94,10 +119,12 @@ def test_every_criterion_template_asks_for_a_score_the_dry_run_server_gives():
 # ---- voting on crafted score tables ----------------------------------------------------------
 
 # members 0..3; the turn of member 2 is the smallest, members 1 and 3 turn alike
-MEMBERS = [{"member": 0, "pitch_offset": 0.0, "yaw_offset": 0.0},
-           {"member": 1, "pitch_offset": 0.3, "yaw_offset": 0.0},
-           {"member": 2, "pitch_offset": 0.0, "yaw_offset": -0.1},
-           {"member": 3, "pitch_offset": 0.0, "yaw_offset": 0.3}]
+MEMBERS = [
+    {"member": 0, "pitch_offset": 0.0, "yaw_offset": 0.0},
+    {"member": 1, "pitch_offset": 0.3, "yaw_offset": 0.0},
+    {"member": 2, "pitch_offset": 0.0, "yaw_offset": -0.1},
+    {"member": 3, "pitch_offset": 0.0, "yaw_offset": 0.3},
+]
 PREFERENCE = preference_order(MEMBERS)
 
 
@@ -106,9 +133,15 @@ def score_table(**scores: list) -> list[dict]:
     rows = []
     for criterion, values in scores.items():
         for member, value in enumerate(values):
-            status = ("failed" if value is None else "pending" if value == "pending" else "ok")
-            rows.append({"criterion": criterion, "member": member, "status": status,
-                         "score": value if status == "ok" else None})
+            status = "failed" if value is None else "pending" if value == "pending" else "ok"
+            rows.append(
+                {
+                    "criterion": criterion,
+                    "member": member,
+                    "status": status,
+                    "score": value if status == "ok" else None,
+                }
+            )
     return rows
 
 
@@ -117,9 +150,15 @@ def test_ties_are_preferred_initial_first_then_by_smaller_turn_then_by_index():
 
 
 def test_each_criterion_votes_for_its_top_view_and_most_votes_win():
-    result = vote(score_table(viewpoint_creativity=[1, 9, 2, 3], subject_emphasis=[2, 8, 3, 1],
-                              compositional_balance=[5, 4, 9, 1],
-                              spatial_harmonisation=[3, 7, 2, 1]), PREFERENCE)
+    result = vote(
+        score_table(
+            viewpoint_creativity=[1, 9, 2, 3],
+            subject_emphasis=[2, 8, 3, 1],
+            compositional_balance=[5, 4, 9, 1],
+            spatial_harmonisation=[3, 7, 2, 1],
+        ),
+        PREFERENCE,
+    )
     assert (result.status, result.best_member) == ("ok", 1)
     assert result.votes == {0: 0, 1: 3, 2: 1, 3: 0}
     assert result.score_sums == {0: 11, 1: 28, 2: 16, 3: 6}
@@ -127,48 +166,77 @@ def test_each_criterion_votes_for_its_top_view_and_most_votes_win():
 
 
 def test_a_tied_top_score_votes_for_the_preferred_view():
-    result = vote(score_table(viewpoint_creativity=[8, 8, 8, 8], subject_emphasis=[1, 7, 7, 1],
-                              compositional_balance=[1, 6, 1, 6],
-                              spatial_harmonisation=[9, 1, 1, 1]), PREFERENCE)
+    result = vote(
+        score_table(
+            viewpoint_creativity=[8, 8, 8, 8],
+            subject_emphasis=[1, 7, 7, 1],
+            compositional_balance=[1, 6, 1, 6],
+            spatial_harmonisation=[9, 1, 1, 1],
+        ),
+        PREFERENCE,
+    )
     assert result.votes == {0: 2, 1: 1, 2: 1, 3: 0}
     assert result.best_member == 0
 
 
 def test_tied_votes_go_to_the_higher_sum_of_scores():
-    result = vote(score_table(viewpoint_creativity=[9, 5, 1, 1], subject_emphasis=[9, 1, 1, 1],
-                              compositional_balance=[1, 9, 8, 8],
-                              spatial_harmonisation=[1, 9, 8, 8]), PREFERENCE)
+    result = vote(
+        score_table(
+            viewpoint_creativity=[9, 5, 1, 1],
+            subject_emphasis=[9, 1, 1, 1],
+            compositional_balance=[1, 9, 8, 8],
+            spatial_harmonisation=[1, 9, 8, 8],
+        ),
+        PREFERENCE,
+    )
     assert result.votes == {0: 2, 1: 2, 2: 0, 3: 0}
     assert result.score_sums[1] == 24 > result.score_sums[0] == 20
     assert result.best_member == 1
 
 
 def test_tied_votes_and_sums_go_to_the_preferred_view():
-    result = vote(score_table(viewpoint_creativity=[1, 9, 8, 1], subject_emphasis=[1, 8, 9, 1],
-                              compositional_balance=[1, 6, 5, 1],
-                              spatial_harmonisation=[1, 5, 6, 1]), PREFERENCE)
+    result = vote(
+        score_table(
+            viewpoint_creativity=[1, 9, 8, 1],
+            subject_emphasis=[1, 8, 9, 1],
+            compositional_balance=[1, 6, 5, 1],
+            spatial_harmonisation=[1, 5, 6, 1],
+        ),
+        PREFERENCE,
+    )
     assert result.votes[1] == result.votes[2] == 2
     assert result.score_sums[1] == result.score_sums[2] == 28
     assert result.best_member == 2  # the smaller turn
 
 
 def test_a_criterion_with_a_missing_score_abstains():
-    rows = score_table(viewpoint_creativity=[9, 1, 1, 1], subject_emphasis=[9, None, 1, 1],
-                       compositional_balance=[1, 9, 1, 1], spatial_harmonisation=[1, 9, 1, 1])
+    rows = score_table(
+        viewpoint_creativity=[9, 1, 1, 1],
+        subject_emphasis=[9, None, 1, 1],
+        compositional_balance=[1, 9, 1, 1],
+        spatial_harmonisation=[1, 9, 1, 1],
+    )
     result = vote(rows, PREFERENCE)
     # subject emphasis would have voted for member 0 among the views it scored: it does not vote
     assert (result.status, result.best_member) == ("ok", 1)
     assert result.votes == {0: 1, 1: 2, 2: 0, 3: 0}
-    assert result.voters == ("viewpoint_creativity", "compositional_balance",
-                             "spatial_harmonisation")
+    assert result.voters == (
+        "viewpoint_creativity",
+        "compositional_balance",
+        "spatial_harmonisation",
+    )
     assert result.abstentions == ("subject_emphasis: no score for members [1]",)
     without_row = [r for r in rows if (r["criterion"], r["member"]) != ("subject_emphasis", 1)]
     assert vote(without_row, PREFERENCE) == result
 
 
 def test_a_failed_criterion_and_too_few_voters_fail_the_group():
-    rows = score_table(viewpoint_creativity=[None] * 4, subject_emphasis=[1, 2, None, 4],
-                       compositional_balance=[1, 9, 1, 1], spatial_harmonisation=[1, 1, 1, 9])
+    rows = score_table(
+        viewpoint_creativity=[None] * 4,
+        subject_emphasis=[1, 2, None, 4],
+        compositional_balance=[1, 9, 1, 1],
+        spatial_harmonisation=[1, 1, 1, 9],
+    )
     result = vote(rows, PREFERENCE)
     assert (result.status, result.best_member) == ("failed", None)
     assert result.reason.startswith("only 2 of 4 criteria scored every view (at least 3 must)")
@@ -179,37 +247,64 @@ def test_a_failed_criterion_and_too_few_voters_fail_the_group():
 
 
 def test_a_group_waits_for_pending_scores():
-    result = vote(score_table(viewpoint_creativity=[1, "pending", 1, 1],
-                              subject_emphasis=[1, 2, 3, 4], compositional_balance=[1, 9, 1, 1],
-                              spatial_harmonisation=[1, 1, 1, 9]), PREFERENCE)
+    result = vote(
+        score_table(
+            viewpoint_creativity=[1, "pending", 1, 1],
+            subject_emphasis=[1, 2, 3, 4],
+            compositional_balance=[1, 9, 1, 1],
+            spatial_harmonisation=[1, 1, 1, 9],
+        ),
+        PREFERENCE,
+    )
     assert (result.status, result.reason, result.best_member) == (
-        "pending", "1 scores not answered yet", None)
+        "pending",
+        "1 scores not answered yet",
+        None,
+    )
 
 
 # ---- labels ----------------------------------------------------------------------------------
 
+
 def camera_row(member: int, pitch: float, yaw: float) -> dict:
-    return {"view_id": f"p_g0_{member:02d}", "group_id": "p_g0", "pano_id": "p", "member": member,
-            "file": f"views/p_g0_{member:02d}.jpg", "roll": 0.0, "pitch": pitch, "yaw": yaw,
-            "vfov": 1.2, "width": 64, "height": 48, "pitch_offset": pitch - 0.1,
-            "yaw_offset": texts.yaw_offset(6.2, yaw)}
+    return {
+        "view_id": f"p_g0_{member:02d}",
+        "group_id": "p_g0",
+        "pano_id": "p",
+        "member": member,
+        "file": f"views/p_g0_{member:02d}.jpg",
+        "roll": 0.0,
+        "pitch": pitch,
+        "yaw": yaw,
+        "vfov": 1.2,
+        "width": 64,
+        "height": 48,
+        "pitch_offset": pitch - 0.1,
+        "yaw_offset": formats.yaw_offset(6.2, yaw),
+    }
 
 
 GROUP = [camera_row(0, 0.1, 6.2), camera_row(1, -0.2, 0.15), camera_row(2, 0.3, 5.9)]
 
 
 def test_the_label_turns_to_the_best_view_across_the_seam_and_parses_back():
-    scores = score_table(viewpoint_creativity=[1, 9, 1], subject_emphasis=[1, 9, 1],
-                         compositional_balance=[1, 9, 1], spatial_harmonisation=[9, 1, 1])
-    label = aesthetics.group_label(GROUP, scores, "some-vlm")
+    scores = score_table(
+        viewpoint_creativity=[1, 9, 1],
+        subject_emphasis=[1, 9, 1],
+        compositional_balance=[1, 9, 1],
+        spatial_harmonisation=[9, 1, 1],
+    )
+    label = aesthetic.group_label(GROUP, scores, "some-vlm")
     assert (label["status"], label["best_member"], label["initial_is_best"]) == ("ok", 1, False)
     assert label["pitch_offset"] == GROUP[1]["pitch"] - GROUP[0]["pitch"]
     assert label["yaw_offset"] == pytest.approx(0.15 + 2 * math.pi - 6.2)  # turns right
     assert label["yaw_offset"] == GROUP[1]["yaw_offset"]
-    camera, yaw_change, pitch_change = texts.parse_guidance_answer(label["answer"])
+    camera, yaw_change, pitch_change = formats.parse_guidance_answer(label["answer"])
     assert camera == (0.0, 0.1, 1.2)
-    assert (yaw_change, pitch_change) == (round(label["yaw_offset"], 4),
-                                          round(label["pitch_offset"], 4))
+    assert (yaw_change, pitch_change) == (
+        round(label["yaw_offset"], 4),
+        round(label["pitch_offset"], 4),
+    )
     assert label["votes"] == [1, 3, 0] and label["scorer"] == "some-vlm"
     assert label["prompt"] == load_prompt("photographic_guidance").render()
     assert label["template_hash"] == load_prompt("photographic_guidance").hash
@@ -217,7 +312,7 @@ def test_the_label_turns_to_the_best_view_across_the_seam_and_parses_back():
 
 def test_when_the_initial_view_wins_the_label_says_so_with_zero_offsets():
     scores = score_table(**{criterion: [5, 5, 5] for criterion in CRITERIA})
-    label = aesthetics.group_label(GROUP, scores, OFFLINE_SCORER)
+    label = aesthetic.group_label(GROUP, scores, OFFLINE_SCORER)
     assert (label["best_member"], label["initial_is_best"]) == (0, True)
     assert (label["pitch_offset"], label["yaw_offset"]) == (0.0, 0.0)
     assert label["answer"].endswith("are: 0.0000, 0.0000.")
@@ -225,13 +320,14 @@ def test_when_the_initial_view_wins_the_label_says_so_with_zero_offsets():
 
 def test_a_failed_group_has_no_label_but_says_why():
     scores = score_table(**{criterion: [5, None, 5] for criterion in CRITERIA})
-    label = aesthetics.group_label(GROUP, scores, "some-vlm")
+    label = aesthetic.group_label(GROUP, scores, "some-vlm")
     assert label["status"] == "failed" and "only 0 of 4 criteria" in label["reason"]
     assert label["best_member"] is None and label["answer"] is None
     assert label["file"] == GROUP[0]["file"] and label["pitch"] == 0.1
 
 
 # ---- the offline scorer ----------------------------------------------------------------------
+
 
 def test_the_offline_statistics_follow_their_descriptions():
     level = {"roll": 0.0, "pitch": 0.0}
@@ -240,18 +336,24 @@ def test_the_offline_statistics_follow_their_descriptions():
     centred[18:30, 26:38] = 255
     aside[:12, :12] = 255
     ramp = np.broadcast_to(np.linspace(0, 255, 64, dtype=np.uint8)[None, :, None], (48, 64, 3))
-    stats = {name: aesthetics.offline_statistics(image, level)
-             for name, image in (("flat", flat), ("centred", centred), ("aside", aside),
-                                 ("ramp", ramp))}
+    stats = {
+        name: aesthetic.offline_statistics(image, level)
+        for name, image in (("flat", flat), ("centred", centred), ("aside", aside), ("ramp", ramp))
+    }
     assert stats["ramp"]["viewpoint_creativity"] > stats["flat"]["viewpoint_creativity"] == 0.0
     assert stats["centred"]["subject_emphasis"] > 1.5 > stats["aside"]["subject_emphasis"]
     assert stats["centred"]["compositional_balance"] == pytest.approx(1.0)
     assert stats["aside"]["compositional_balance"] < 0.1
-    tilted = aesthetics.offline_statistics(flat, {"roll": 0.0, "pitch": -math.pi / 8})
+    tilted = aesthetic.offline_statistics(flat, {"roll": 0.0, "pitch": -math.pi / 8})
     assert tilted["spatial_harmonisation"] == pytest.approx(0.5)
     assert stats["flat"]["spatial_harmonisation"] == 1.0
-    assert [aesthetics.offline_score("spatial_harmonisation", s) for s in (-1, 0, 0.5, 1, 2)] == [
-        1, 1, 6, 10, 10]
+    assert [aesthetic.offline_score("spatial_harmonisation", s) for s in (-1, 0, 0.5, 1, 2)] == [
+        1,
+        1,
+        6,
+        10,
+        10,
+    ]
 
 
 def test_the_offline_scorer_is_deterministic_and_named_in_every_label(rendered, tmp_path):
@@ -268,6 +370,7 @@ def test_the_offline_scorer_is_deterministic_and_named_in_every_label(rendered, 
 
 # ---- end to end with the local server --------------------------------------------------------
 
+
 def check_labels(out, scorer: str) -> list[dict]:
     """Every ok label against the stored cameras and its own answer; returns the labels."""
     views = {row["view_id"]: row for row in read(render.stage_dir(out) / "photography.parquet")}
@@ -281,13 +384,15 @@ def check_labels(out, scorer: str) -> list[dict]:
             continue
         initial, best = views[f"{label['group_id']}_00"], views[label["best_view_id"]]
         assert label["pitch_offset"] == best["pitch"] - initial["pitch"] == best["pitch_offset"]
-        assert label["yaw_offset"] == texts.yaw_offset(initial["yaw"], best["yaw"])
+        assert label["yaw_offset"] == formats.yaw_offset(initial["yaw"], best["yaw"])
         assert label["yaw_offset"] == best["yaw_offset"]
         assert label["initial_is_best"] == (best["member"] == 0)
-        camera, yaw_change, pitch_change = texts.parse_guidance_answer(label["answer"])
+        camera, yaw_change, pitch_change = formats.parse_guidance_answer(label["answer"])
         assert camera == tuple(round(initial[k], 4) for k in ("roll", "pitch", "vfov"))
-        assert (yaw_change, pitch_change) == (round(label["yaw_offset"], 4),
-                                              round(label["pitch_offset"], 4))
+        assert (yaw_change, pitch_change) == (
+            round(label["yaw_offset"], 4),
+            round(label["pitch_offset"], 4),
+        )
     return labels
 
 
@@ -301,13 +406,19 @@ def test_online_scores_label_every_group_and_a_rerun_asks_nothing(rendered, tmp_
     assert first["groups"] == second["groups"] == {"ok": 4}
     labels = check_labels(out, MODEL)
     scores = read(aesthetic.scores_path(out))
-    assert all(row["via"] == "online" and row["template"] == f"aesthetic_{row['criterion']}"
-               and row["raw_answer"] == str(row["score"]) for row in scores)
+    assert all(
+        row["via"] == "online"
+        and row["template"] == f"aesthetic_{row['criterion']}"
+        and row["raw_answer"] == str(row["score"])
+        for row in scores
+    )
     rows = aesthetic.guidance_rows(out)
     assert [row["group_id"] for row in rows] == [label["group_id"] for label in labels]
     assert set(rows[0]) == set(aesthetic.GUIDANCE_COLUMNS)
-    assert all(row["file"].endswith("_00.jpg") and row["template"] == "photographic_guidance"
-               for row in rows)
+    assert all(
+        row["file"].endswith("_00.jpg") and row["template"] == "photographic_guidance"
+        for row in rows
+    )
 
 
 def test_answers_without_a_score_are_retried_then_their_criterion_abstains(rendered, tmp_path):
@@ -315,8 +426,10 @@ def test_answers_without_a_score_are_retried_then_their_criterion_abstains(rende
     plan = FaultPlan(scenarios=((None,), (None,), ("no_score", None), ("no_score",)))
     with ChatServer(faults=plan) as server:
         aesthetic.run(out, CONFIG, endpoint=server.url, model=MODEL)
-        scenario = {row["request_key"]: plan.scenario_of(row["request_key"])
-                    for row in read(aesthetic.scores_path(out))}
+        scenario = {
+            row["request_key"]: plan.scenario_of(row["request_key"])
+            for row in read(aesthetic.scores_path(out))
+        }
     scores = read(aesthetic.scores_path(out))
     for row in scores:
         if scenario[row["request_key"]] == ("no_score",):
@@ -328,8 +441,11 @@ def test_answers_without_a_score_are_retried_then_their_criterion_abstains(rende
     assert {row["status"] for row in scores} == {"ok", "failed"}
     for label in check_labels(out, MODEL):
         mine = [row for row in scores if row["group_id"] == label["group_id"]]
-        complete = [c for c in CRITERIA
-                    if all(row["status"] == "ok" for row in mine if row["criterion"] == c)]
+        complete = [
+            c
+            for c in CRITERIA
+            if all(row["status"] == "ok" for row in mine if row["criterion"] == c)
+        ]
         assert label["voting_criteria"] == complete
         assert label["status"] == ("ok" if len(complete) >= 3 else "failed")
 
@@ -347,8 +463,12 @@ def test_batch_export_then_import_gives_the_online_labels(rendered, tmp_path):
     with requests.open() as lines, results.open("w") as answers:
         for line in map(json.loads, lines):
             body = completion_response(line["body"], dry_run_answer(line["body"]))
-            answers.write(json.dumps({"custom_id": line["custom_id"],
-                                      "response": {"status_code": 200, "body": body}}) + "\n")
+            answers.write(
+                json.dumps(
+                    {"custom_id": line["custom_id"], "response": {"status_code": 200, "body": body}}
+                )
+                + "\n"
+            )
     imported = aesthetic.run(out, CONFIG, model=MODEL, import_batch=results)
     assert imported["import"]["unknown_ids"] == 0 and imported["groups"] == {"ok": 4}
     assert aesthetic.guidance_rows(out) == aesthetic.guidance_rows(online)
@@ -366,10 +486,11 @@ def test_the_command_line(rendered, tmp_path):
     assert nameless.exit_code == 2 and "--model" in nameless.output
     offline = runner.invoke(main, ["aesthetic", str(out), "--offline"])
     assert offline.exit_code == 0, offline.output
-    assert json.loads(offline.output[offline.output.index("{"):])["scorer"] == OFFLINE_SCORER
+    assert json.loads(offline.output[offline.output.index("{") :])["scorer"] == OFFLINE_SCORER
     with ChatServer() as server:
-        online = runner.invoke(main, ["aesthetic", str(out), "--endpoint", server.url,
-                                      "--model", MODEL])
+        online = runner.invoke(
+            main, ["aesthetic", str(out), "--endpoint", server.url, "--model", MODEL]
+        )
     assert online.exit_code == 0, online.output
     check_labels(out, MODEL)
 
@@ -380,8 +501,12 @@ def test_end_to_end_on_the_shared_panoramas(shared_panoramas, tmp_path):
     for name in ("lgtnet_demo_bathroom_indoor.png", "aframe_lake_outdoor.jpg"):
         if (shared_panoramas / name).is_file():
             shutil.copy(shared_panoramas / name, picked / name)
-    config = dataclasses.replace(CONFIG, render=dataclasses.replace(
-        CONFIG.render, width=256, height=256, photography_groups=1, photography_neighbours=8))
+    config = dataclasses.replace(
+        CONFIG,
+        render=dataclasses.replace(
+            CONFIG.render, width=256, height=256, photography_groups=1, photography_neighbours=8
+        ),
+    )
     out = tmp_path / "out"
     ingest.run(picked, out, config)
     render.run(out, config)

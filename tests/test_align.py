@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from puffin4m import align, synth, tables
-from puffin4m.camera import WORLD_UP, Camera, camera_to_world, gravity_in_camera
-from puffin4m.config import AlignConfig, PipelineConfig, RunConfig, load_config
-from puffin4m.panorama_io import read_panorama, write_image
+from puffin4m.engine import tables
+from puffin4m.engine.config import AlignConfig, PipelineConfig, RunConfig, load_config
+from puffin4m.geometry.camera import WORLD_UP, Camera, camera_to_world, gravity_in_camera
+from puffin4m.imaging import alignment, synth
+from puffin4m.imaging.panorama_io import read_panorama, write_image
 from puffin4m.stages import align as align_stage
 from puffin4m.stages import ingest
 
@@ -28,53 +29,62 @@ def test_upright_rotation_is_the_smallest_rotation_taking_up_to_world_up():
     rng = np.random.default_rng(0)
     for up in rng.normal(size=(20, 3)) * [1, -1, 1] - [0, 1, 0]:
         up /= np.linalg.norm(up)
-        rotation = align.upright_rotation(up)
+        rotation = alignment.upright_rotation(up)
         np.testing.assert_allclose(rotation @ rotation.T, np.eye(3), atol=1e-12)
         assert np.linalg.det(rotation) == pytest.approx(1.0)
         np.testing.assert_allclose(rotation @ up, WORLD_UP, atol=1e-12)
         # smallest: its angle is the tilt, about the axis perpendicular to both ups
         assert math.degrees(math.acos((np.trace(rotation) - 1) / 2)) == pytest.approx(
-            angle_deg(up, WORLD_UP))
+            angle_deg(up, WORLD_UP)
+        )
         axis = np.cross(up, WORLD_UP)
         np.testing.assert_allclose(rotation @ axis, axis, atol=1e-12)
-    np.testing.assert_allclose(align.upright_rotation(WORLD_UP), np.eye(3))
+    np.testing.assert_allclose(alignment.upright_rotation(WORLD_UP), np.eye(3))
 
 
 def test_view_segments_lift_to_the_great_circles_of_their_rays():
     camera = Camera(0.3, -0.2, 2.0, 80 * DEG, 120, 90)
     rays = camera.world_rays()
     rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
-    np.testing.assert_allclose(align.pixel_directions(camera, np.array([[7.0, 11.0]]))[0],
-                               rays[11, 7], atol=1e-12)
+    np.testing.assert_allclose(
+        alignment.pixel_directions(camera, np.array([[7.0, 11.0]]))[0], rays[11, 7], atol=1e-12
+    )
     # a segment between two pixels lies on the great circle of the rays in between
-    ends = align.pixel_directions(camera, np.array([[[10.0, 20.0], [100.0, 60.0]]]))
-    segments = align.great_circles(ends)
-    between = align.pixel_directions(camera, np.array([[55.0, 40.0]]))
+    ends = alignment.pixel_directions(camera, np.array([[[10.0, 20.0], [100.0, 60.0]]]))
+    segments = alignment.great_circles(ends)
+    between = alignment.pixel_directions(camera, np.array([[55.0, 40.0]]))
     assert abs(segments.normals[0] @ between[0]) < 1e-12
     assert segments.lengths[0] == pytest.approx(math.acos(ends[0, 0] @ ends[0, 1]))
-    assert align.misalignment(segments, between[0])[0] < 1e-9
+    assert alignment.misalignment(segments, between[0])[0] < 1e-9
 
 
 def tilted(scene, seed: int, roll_deg: float, pitch_deg: float, yaw_deg: float):
     """A synthetic panorama (1024 wide, sRGB) whose R_align is camera_to_world(roll, pitch, yaw),
     and the true up in its frame."""
     rotation = camera_to_world(roll_deg * DEG, pitch_deg * DEG, yaw_deg * DEG)
-    return (synth.to_srgb8(scene(1024, seed, rotation)),
-            gravity_in_camera(roll_deg * DEG, pitch_deg * DEG))
+    return (
+        synth.to_srgb8(scene(1024, seed, rotation)),
+        gravity_in_camera(roll_deg * DEG, pitch_deg * DEG),
+    )
 
 
 # Random tilts up to 60 degrees, and two the panorama's own up cannot settle: pitch 55 (or roll
 # 50) about a room axis puts a horizontal room direction nearer the panorama's up than the
 # vertical, so choosing the vanishing point nearest the own up would be 90 degrees off.
-CASES = [(synth.room, 11, 0.0, 55.0, 0.0), (synth.room, 12, -50.0, 0.0, 90.0),
-         (synth.room, 13, 20.0, -25.0, 40.0), (synth.outdoor, 14, 35.0, 30.0, 10.0),
-         (synth.outdoor, 15, -8.0, 12.0, 200.0), (synth.outdoor, 16, 0.0, -52.0, 300.0)]
+CASES = [
+    (synth.room, 11, 0.0, 55.0, 0.0),
+    (synth.room, 12, -50.0, 0.0, 90.0),
+    (synth.room, 13, 20.0, -25.0, 40.0),
+    (synth.outdoor, 14, 35.0, 30.0, 10.0),
+    (synth.outdoor, 15, -8.0, 12.0, 200.0),
+    (synth.outdoor, 16, 0.0, -52.0, 300.0),
+]
 
 
 @pytest.mark.parametrize("scene, seed, roll, pitch, yaw", CASES)
 def test_gravity_of_tilted_synthetic_scenes(scene, seed, roll, pitch, yaw):
     image, up = tilted(scene, seed, roll, pitch, yaw)
-    gravity = align.estimate_gravity(image)
+    gravity = alignment.estimate_gravity(image)
     assert gravity.status == "ok" and gravity.confidence > 0.9
     assert angle_deg(gravity.up, up) < (0.15 if scene is synth.room else 0.3)
     assert gravity.tilt == pytest.approx(math.acos(up @ WORLD_UP), abs=0.3 * DEG)
@@ -85,12 +95,17 @@ def test_gravity_of_tilted_synthetic_scenes(scene, seed, roll, pitch, yaw):
 @pytest.mark.parametrize("name", ["noise", "gradient", "flat"])
 def test_scenes_without_structure_say_so(name):
     rng = np.random.default_rng(0)
-    images = {"noise": rng.integers(0, 256, (256, 512, 3), dtype=np.uint8),
-              "gradient": np.repeat(np.linspace(0, 255, 256, dtype=np.uint8)[:, None], 512, 1),
-              "flat": np.full((256, 512), 128, np.uint8)}
-    image = np.ascontiguousarray(np.broadcast_to(images[name][..., None], (256, 512, 3))
-                                 if images[name].ndim == 2 else images[name])
-    gravity = align.estimate_gravity(image)
+    images = {
+        "noise": rng.integers(0, 256, (256, 512, 3), dtype=np.uint8),
+        "gradient": np.repeat(np.linspace(0, 255, 256, dtype=np.uint8)[:, None], 512, 1),
+        "flat": np.full((256, 512), 128, np.uint8),
+    }
+    image = np.ascontiguousarray(
+        np.broadcast_to(images[name][..., None], (256, 512, 3))
+        if images[name].ndim == 2
+        else images[name]
+    )
+    gravity = alignment.estimate_gravity(image)
     assert gravity.status == "no_structure" and gravity.reason
     assert gravity.rotation is None and gravity.up is None and gravity.tilt is None
     assert gravity.confidence < AlignConfig().min_confidence
@@ -102,8 +117,10 @@ def test_upright_panorama_inverts_a_tilt():
     tilted_scene = synth.room(512, 5, rotation)
     # tilting the upright scene by R^T gives the tilted one (but for resampled sharp edges), and
     # R takes the tilted one back
-    for made, expected in ((align_stage.upright_panorama(upright, rotation.T), tilted_scene),
-                           (align_stage.upright_panorama(tilted_scene, rotation), upright)):
+    for made, expected in (
+        (align_stage.upright_panorama(upright, rotation.T), tilted_scene),
+        (align_stage.upright_panorama(tilted_scene, rotation), upright),
+    ):
         difference = np.abs(made - expected)
         assert np.median(difference) < 0.002 and np.quantile(difference, 0.95) < 0.05
 
@@ -137,11 +154,12 @@ def test_alignment_table(aligned_out):
     room, street = by_file["room.jpg"], by_file["street.png"]
     assert angle_deg(room["up"], gravity_in_camera(10 * DEG, -20 * DEG)) < 0.15
     assert math.degrees(street["tilt"]) < 0.3
-    np.testing.assert_allclose(np.reshape(room["rotation"], (3, 3)) @ room["up"], WORLD_UP,
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        np.reshape(room["rotation"], (3, 3)) @ room["up"], WORLD_UP, atol=1e-9
+    )
     assert by_file["fog.png"]["rotation"] is None and by_file["fog.png"]["reason"]
     assert by_file["broken.jpg"]["status"] == "failed" and by_file["broken.jpg"]["reason"]
-    assert {r["method"] for r in rows} == {align.METHOD}
+    assert {r["method"] for r in rows} == {alignment.METHOD}
 
 
 def test_rotations_follow_the_policy(aligned_out):
@@ -173,7 +191,7 @@ def test_write_aligned_redoes_chunks_without_upright_copies(aligned_out):
     assert summary["aligned_files"] == 3  # "keep": the featureless one too, as captured
     _, by_file = rows_by_file(out)
     upright = read_panorama(align_stage.stage_dir(out) / by_file["room.jpg"]["aligned_file"]).rgb
-    assert math.degrees(align.estimate_gravity(upright).tilt) < 0.2
+    assert math.degrees(alignment.estimate_gravity(upright).tilt) < 0.2
     assert align_stage.run(out, CONFIG, write_aligned=True)["chunks_run"] == 0
 
 
@@ -184,7 +202,7 @@ def test_config_section():
 
 
 def test_align_command_prints_one_panorama(tmp_path):
-    from puffin4m.cli import main  # the whole command line loads only for this test
+    from puffin4m.cli import main
 
     image, up = tilted(synth.room, 31, -12.0, 18.0, 70.0)
     path = tmp_path / "room.jpg"
@@ -192,7 +210,7 @@ def test_align_command_prints_one_panorama(tmp_path):
     result = CliRunner().invoke(main, ["align", "--pano", str(path)])
     assert result.exit_code == 0, result.output
     data = json.loads(result.output)
-    assert data["status"] == "ok" and data["method"]["name"] == align.METHOD
+    assert data["status"] == "ok" and data["method"]["name"] == alignment.METHOD
     rotation = np.array(data["rotation"])
     assert rotation.shape == (3, 3)
     np.testing.assert_allclose(rotation @ up, WORLD_UP, atol=0.003)  # d_world = R @ d_pano
@@ -205,22 +223,27 @@ def test_horizonnet_demo_comes_out_upright(shared_panoramas):
     the brightness of every row (a band of latitude, whatever the yaw) agrees."""
     source = read_panorama(shared_panoramas / "horizonnet_demo_tilted_indoor.png").rgb
     reference = read_panorama(shared_panoramas / "horizonnet_demo_aligned_indoor.png").rgb
-    gravity = align.estimate_gravity(source)
+    gravity = alignment.estimate_gravity(source)
     assert gravity.status == "ok" and 29.0 < math.degrees(gravity.tilt) < 31.5
     rows = lambda image: image.astype(float).mean(axis=(1, 2))
     mismatch = lambda image: np.abs(rows(image) - rows(reference)).mean()
     assert mismatch(align_stage.upright_panorama(source, gravity.rotation)) < 1.0
     assert mismatch(source) > 5.0
-    assert math.degrees(align.estimate_gravity(reference).tilt) < 0.5
+    assert math.degrees(alignment.estimate_gravity(reference).tilt) < 0.5
 
 
-@pytest.mark.parametrize("name, tilt", [("lgtnet_demo_bathroom_indoor.png", (30.0, -35.0, 0.0)),
-                                        ("polyhaven_royal_esplanade_1k.hdr", (-40.0, 20.0, 0.0))])
+@pytest.mark.parametrize(
+    "name, tilt",
+    [
+        ("lgtnet_demo_bathroom_indoor.png", (30.0, -35.0, 0.0)),
+        ("polyhaven_royal_esplanade_1k.hdr", (-40.0, 20.0, 0.0)),
+    ],
+)
 def test_real_indoor_panoramas_tilted_by_known_rotations(shared_panoramas, name, tilt):
     rgb = read_panorama(shared_panoramas / name).rgb
     rotation = camera_to_world(*(np.array(tilt) * DEG))
-    upright = align.estimate_gravity(rgb)
-    tilted_gravity = align.estimate_gravity(align_stage.upright_panorama(rgb, rotation.T))
+    upright = alignment.estimate_gravity(rgb)
+    tilted_gravity = alignment.estimate_gravity(align_stage.upright_panorama(rgb, rotation.T))
     assert tilted_gravity.status == "ok"
     assert angle_deg(tilted_gravity.up, rotation.T @ WORLD_UP) < 0.6  # "judged upright" by eye
     assert angle_deg(tilted_gravity.up, rotation.T @ upright.up) < 0.4
@@ -228,5 +251,5 @@ def test_real_indoor_panoramas_tilted_by_known_rotations(shared_panoramas, name,
 
 def test_a_natural_scene_says_no_structure(shared_panoramas):
     lake = read_panorama(shared_panoramas / "aframe_lake_outdoor.jpg").rgb
-    gravity = align.estimate_gravity(lake)
+    gravity = alignment.estimate_gravity(lake)
     assert gravity.status == "no_structure" and gravity.rotation is None

@@ -10,24 +10,28 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from puffin4m import benchmarks, tables, texts
-from puffin4m.camera import Camera
-from puffin4m.config import PipelineConfig, RenderConfig, SplitConfig
-from puffin4m.panorama_io import mask_path_for, write_image
-from puffin4m.perspective_fields import camera_map
-from puffin4m.stages import caption, ingest, render
-from puffin4m.stages import split as split_stage
-from puffin4m.terms import load_vocabulary
 from test_split import scene
 
-CONFIG = PipelineConfig(seed=5, render=RenderConfig(width=48, height=32),
-                        split=SplitConfig(heldout_fraction=0.5))
+from puffin4m.benchmarks import build
+from puffin4m.engine import tables
+from puffin4m.engine.config import PipelineConfig, RenderConfig, SplitConfig
+from puffin4m.geometry.camera import Camera
+from puffin4m.geometry.perspective_fields import camera_map
+from puffin4m.geometry.terms import load_vocabulary
+from puffin4m.imaging.panorama_io import mask_path_for, write_image
+from puffin4m.stages import caption, ingest, render
+from puffin4m.stages import split as split_stage
+from puffin4m.text import formats
+
+CONFIG = PipelineConfig(
+    seed=5, render=RenderConfig(width=48, height=32), split=SplitConfig(heldout_fraction=0.5)
+)
 VOCABULARY = load_vocabulary("paper")
 
 
-def make_out(folder: Path, count: int, config: PipelineConfig = CONFIG,
-             mask_all: bool = False) -> Path:
+def make_out(
+    folder: Path, count: int, config: PipelineConfig = CONFIG, mask_all: bool = False
+) -> Path:
     """Ingested and split panoramas (scene types from a metadata CSV); the first one is also
     saved re-encoded, a near duplicate."""
     panos = folder / "panos"
@@ -57,7 +61,7 @@ def out(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def und(out, tmp_path_factory) -> Path:
     dest = tmp_path_factory.mktemp("und") / "und"
-    benchmarks.build(out, dest, "und", 130, CONFIG)
+    build.build(out, dest, "und", 130, CONFIG)
     return dest
 
 
@@ -67,30 +71,34 @@ def read_csv(path: Path) -> list[dict]:
 
 
 def files(folder: Path) -> dict[str, bytes]:
-    return {p.relative_to(folder).as_posix(): p.read_bytes()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
+    return {
+        p.relative_to(folder).as_posix(): p.read_bytes()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
 
 
 def test_term_cells_cover_the_table_clipped_to_the_ranges():
-    cells = benchmarks.term_cells(VOCABULARY, RenderConfig().ranges)
+    cells = build.term_cells(VOCABULARY, RenderConfig().ranges)
     assert len(cells) == 100 and len({c.terms for c in cells}) == 100
     assert not any(c.empty for c in cells)
     narrow = dataclasses.replace(RenderConfig(), roll_deg=(-10.0, 10.0)).ranges
-    clipped = benchmarks.term_cells(VOCABULARY, narrow)
+    clipped = build.term_cells(VOCABULARY, narrow)
     assert sum(c.empty for c in clipped) == 40  # the two large Dutch-angle rolls
     assert all(b[0][0] >= math.radians(-10) - 1e-12 for b in (c.bounds for c in clipped))
 
 
 def test_cell_counts_spread_the_remainder():
-    counts = benchmarks.cell_counts(650, 100, np.random.default_rng(0))
+    counts = build.cell_counts(650, 100, np.random.default_rng(0))
     assert counts.sum() == 650 and set(counts) == {6, 7} and (counts == 7).sum() == 50
 
 
 def test_planned_cameras_have_their_cells_terms():
-    cells = benchmarks.term_cells(VOCABULARY, RenderConfig().ranges)
+    cells = build.term_cells(VOCABULARY, RenderConfig().ranges)
     rng = np.random.default_rng(1)
-    samples = benchmarks.plan_samples(cells, benchmarks.cell_counts(1000, 100, rng), 64, 64,
-                                      (0.0, 2 * math.pi), rng)
+    samples = build.plan_samples(
+        cells, build.cell_counts(1000, 100, rng), 64, 64, (0.0, 2 * math.pi), rng
+    )
     assert len(samples) == 1000 and len({s.stem for s in samples}) == 1000
     for sample in samples:
         c = sample.camera
@@ -99,9 +107,11 @@ def test_planned_cameras_have_their_cells_terms():
 
 
 def test_round_robin_balances_scene_types():
-    rotation = benchmarks.scene_rotation({"a1": "indoor", "b1": "outdoor", "b2": "outdoor",
-                                          "b3": "outdoor"}, np.random.default_rng(0))
-    picks = [benchmarks.candidate(rotation, i) for i in range(12)]
+    rotation = build.scene_rotation(
+        {"a1": "indoor", "b1": "outdoor", "b2": "outdoor", "b3": "outdoor"},
+        np.random.default_rng(0),
+    )
+    picks = [build.candidate(rotation, i) for i in range(12)]
     assert Counter(p[0] for p in picks) == {"a": 6, "b": 6}
     assert Counter(p for p in picks if p[0] == "b") == {"b1": 2, "b2": 2, "b3": 2}
 
@@ -111,7 +121,7 @@ def test_und_fills_every_cell_from_heldout_panoramas_only(out, und):
     assert report["written"] == 130 and report["shortfall"] == 0
     assert all(c["filled"] == c["requested"] in (1, 2) for c in report["cells"])
     rows = read_csv(und / "cameras.csv")
-    assert list(rows[0]) == list(benchmarks.CAMERA_COLUMNS)
+    assert list(rows[0]) == list(build.CAMERA_COLUMNS)
     cells = {c["cell"]: (c["roll"], c["pitch"], c["vfov"]) for c in report["cells"]}
     for row, sample in zip(rows, report["samples"]):
         assert row["fname"] == sample["fname"]
@@ -133,63 +143,96 @@ def test_no_benchmark_panorama_or_near_duplicate_is_trained_on(out, und):
 
 
 def test_samples_are_balanced_over_scene_types(out, und):
-    scene_of = benchmarks.heldout_scenes(out)
+    scene_of = build.heldout_scenes(out)
     samples = json.loads((und / "benchmark.json").read_text())["samples"]
     counts = Counter(scene_of[s["pano_id"]] for s in samples)
     assert set(counts) == {"indoor", "outdoor"} and abs(counts["indoor"] - counts["outdoor"]) <= 1
 
 
 def test_building_twice_gives_identical_bytes(out, und, tmp_path):
-    benchmarks.build(out, tmp_path / "again", "und", 130, CONFIG)
+    build.build(out, tmp_path / "again", "und", 130, CONFIG)
     assert files(tmp_path / "again") == files(und)
-    benchmarks.build(out, tmp_path / "other", "und", 130, dataclasses.replace(CONFIG, seed=6))
+    build.build(out, tmp_path / "other", "und", 130, dataclasses.replace(CONFIG, seed=6))
     assert read_csv(tmp_path / "other" / "cameras.csv") != read_csv(und / "cameras.csv")
 
 
 def test_gen_names_sort_alike_and_carry_the_camera(out, tmp_path):
     dest = tmp_path / "gen"
-    summary = benchmarks.build(out, dest, "gen", 65, CONFIG)
+    summary = build.build(out, dest, "gen", 65, CONFIG)
     assert summary["written"] == 65 and summary["shortfall"] == 0
     rows = read_csv(dest / "cameras.csv")
     stems = [Path(r["fname"]).stem for r in rows]
-    for folder, suffix in (("caption/caption_src", ".json"), ("camera", ".npy"),
-                           ("images", ".jpg")):
+    for folder, suffix in (
+        ("caption/caption_src", ".json"),
+        ("camera", ".npy"),
+        ("images", ".jpg"),
+    ):
         assert sorted(p.name for p in (dest / folder).iterdir()) == [s + suffix for s in stems]
     for row, stem in zip(rows, stems):
         angles = [float(row[k]) for k in ("roll", "pitch", "vfov")]
         document = json.loads((dest / "caption" / "caption_src" / f"{stem}.json").read_text())
-        assert document["caption"] == texts.camera_sentence(*angles)
+        assert document["caption"] == formats.camera_sentence(*angles)
         assert document["caption_absent"] is True
-        np.testing.assert_array_equal(np.load(dest / "camera" / f"{stem}.npy"),
-                                      camera_map(*angles, int(row["width"]), int(row["height"])))
+        np.testing.assert_array_equal(
+            np.load(dest / "camera" / f"{stem}.npy"),
+            camera_map(*angles, int(row["width"]), int(row["height"])),
+        )
 
 
 def test_gen_uses_a_caption_of_an_overlapping_rendered_view(out, tmp_path):
     dest = tmp_path / "gen"
-    benchmarks.build(out, dest, "gen", 20, CONFIG)
+    build.build(out, dest, "gen", 20, CONFIG)
     samples = json.loads((dest / "benchmark.json").read_text())["samples"]
     first, rows = samples[0], read_csv(dest / "cameras.csv")
-    looking_along = {"view_id": f"{first['pano_id']}_000", "pano_id": first["pano_id"],
-                     "roll": 0.0, "pitch": float(rows[0]["pitch"]), "yaw": first["yaw"],
-                     "vfov": 1.0, "width": 48, "height": 32}
-    looking_away = {**looking_along, "view_id": f"{first['pano_id']}_001",
-                    "yaw": first["yaw"] + math.pi}
-    tables.write_table(render.stage_dir(out) / "labels.parquet", [looking_along, looking_away],
-                       tables.LABELS)
-    tables.write_table(caption.table_path(out),
-                       [{"view_id": looking_along["view_id"], "pass": "caption",
-                         "status": "ok", "text": "A long caption of a lake."},
-                        {"view_id": looking_along["view_id"], "pass": "distill",
-                         "status": "ok", "text": "A quiet lake."},
-                        {"view_id": looking_away["view_id"], "pass": "distill",
-                         "status": "ok", "text": "A busy road."}], tables.CAPTIONS)
+    looking_along = {
+        "view_id": f"{first['pano_id']}_000",
+        "pano_id": first["pano_id"],
+        "roll": 0.0,
+        "pitch": float(rows[0]["pitch"]),
+        "yaw": first["yaw"],
+        "vfov": 1.0,
+        "width": 48,
+        "height": 32,
+    }
+    looking_away = {
+        **looking_along,
+        "view_id": f"{first['pano_id']}_001",
+        "yaw": first["yaw"] + math.pi,
+    }
+    tables.write_table(
+        render.stage_dir(out) / "labels.parquet", [looking_along, looking_away], tables.LABELS
+    )
+    tables.write_table(
+        caption.table_path(out),
+        [
+            {
+                "view_id": looking_along["view_id"],
+                "pass": "caption",
+                "status": "ok",
+                "text": "A long caption of a lake.",
+            },
+            {
+                "view_id": looking_along["view_id"],
+                "pass": "distill",
+                "status": "ok",
+                "text": "A quiet lake.",
+            },
+            {
+                "view_id": looking_away["view_id"],
+                "pass": "distill",
+                "status": "ok",
+                "text": "A busy road.",
+            },
+        ],
+        tables.CAPTIONS,
+    )
     try:
-        benchmarks.build(out, dest, "gen", 20, CONFIG)
+        build.build(out, dest, "gen", 20, CONFIG)
     finally:
         caption.table_path(out).unlink()
         (render.stage_dir(out) / "labels.parquet").unlink()
     document = json.loads((dest / "caption" / "caption_src" / "0000.json").read_text())
-    sentence = texts.camera_sentence(*(float(rows[0][k]) for k in ("roll", "pitch", "vfov")))
+    sentence = formats.camera_sentence(*(float(rows[0][k]) for k in ("roll", "pitch", "vfov")))
     assert document["caption"] == f"A quiet lake. {sentence}"
     assert document["caption_absent"] is False
     assert document["caption_source"] == looking_along["view_id"]
@@ -199,16 +242,16 @@ def test_nearest_caption_needs_the_view_axis_inside_the_field_of_view():
     camera = Camera(0.1, 0.2, 1.0, math.radians(40), 64, 64)
     near = ("v1", Camera(0.0, 0.2, 1.0 + math.radians(15), 1.0, 64, 64), "near")
     far = ("v2", Camera(0.0, 0.2, 1.0 + math.radians(30), 1.0, 64, 64), "far")
-    assert benchmarks.nearest_caption(camera, [far, near]) == ("v1", "near")
-    assert benchmarks.nearest_caption(camera, [far]) is None
-    assert benchmarks.nearest_caption(camera, []) is None
+    assert build.nearest_caption(camera, [far, near]) == ("v1", "near")
+    assert build.nearest_caption(camera, [far]) is None
+    assert build.nearest_caption(camera, []) is None
 
 
 def test_shortfall_without_heldout_panoramas(out, tmp_path):
     config = dataclasses.replace(CONFIG, split=SplitConfig(heldout_fraction=0.0))
     split_stage.run(out, config)
     try:
-        summary = benchmarks.build(out, tmp_path / "empty", "und", 100, config)
+        summary = build.build(out, tmp_path / "empty", "und", 100, config)
     finally:
         split_stage.run(out, CONFIG)
     report = json.loads((tmp_path / "empty" / "benchmark.json").read_text())
@@ -220,7 +263,7 @@ def test_shortfall_without_heldout_panoramas(out, tmp_path):
 def test_shortfall_when_panoramas_are_missing_pixels(tmp_path):
     config = dataclasses.replace(CONFIG, split=SplitConfig(heldout_fraction=1.0))
     out = make_out(tmp_path, 2, config, mask_all=True)
-    summary = benchmarks.build(out, tmp_path / "masked", "und", 100, config)
+    summary = build.build(out, tmp_path / "masked", "und", 100, config)
     report = json.loads((tmp_path / "masked" / "benchmark.json").read_text())
     assert summary["written"] == 0 and summary["shortfall"] == 100
     assert summary["cells_short"] == 100 and all(c["filled"] == 0 for c in report["cells"])
@@ -238,10 +281,15 @@ def test_benchmark_crops_are_rendered_through_the_alignment(out, tmp_path, monke
     align.run(aligned, CONFIG)
     expected = align.rotations(aligned, CONFIG.align.policy)
     used = []
-    original = benchmarks.render_views
-    monkeypatch.setattr(benchmarks, "render_views",
-                        lambda image, cameras, rotation=None: (used.append(rotation),
-                                                                original(image, cameras, rotation))[1])
-    benchmarks.build(aligned, tmp_path / "und", "und", 20, CONFIG)
+    original = build.render_views
+    monkeypatch.setattr(
+        build,
+        "render_views",
+        lambda image, cameras, rotation=None: (
+            used.append(rotation),
+            original(image, cameras, rotation),
+        )[1],
+    )
+    build.build(aligned, tmp_path / "und", "und", 20, CONFIG)
     assert used and all(r is not None for r in used)
     assert all(any(np.array_equal(r, rotation) for rotation in expected.values()) for r in used)

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from puffin4m import camera as cam
+from puffin4m.geometry import camera as cam
 
 DEG = np.pi / 180.0
 
@@ -20,10 +20,12 @@ def test_gravity_formula_matches_rotation():
     rng = np.random.default_rng(0)
     for roll, pitch, yaw in rng.uniform(-1.5, 1.5, (50, 3)):
         rotation = cam.camera_to_world(roll, pitch, yaw)
-        np.testing.assert_allclose(cam.gravity_in_camera(roll, pitch), rotation.T @ cam.WORLD_UP,
-                                   atol=1e-12)
-        np.testing.assert_allclose(cam.roll_pitch_from_gravity(rotation.T @ cam.WORLD_UP),
-                                   (roll, pitch), atol=1e-12)
+        np.testing.assert_allclose(
+            cam.gravity_in_camera(roll, pitch), rotation.T @ cam.WORLD_UP, atol=1e-12
+        )
+        np.testing.assert_allclose(
+            cam.roll_pitch_from_gravity(rotation.T @ cam.WORLD_UP), (roll, pitch), atol=1e-12
+        )
 
 
 def test_focal_and_pixel_rays():
@@ -57,12 +59,15 @@ def test_equirect_round_trip():
 def test_camera_equirect_coordinates_match_the_reference_mapping():
     rng = np.random.default_rng(2)
     align = cam.camera_to_world(0.2, -0.4, 1.0)
-    for roll, pitch, yaw, vfov in rng.uniform([-0.8, -0.8, 0, 0.35], [0.8, 0.8, 6.28, 1.8], (10, 4)):
+    for roll, pitch, yaw, vfov in rng.uniform(
+        [-0.8, -0.8, 0, 0.35], [0.8, 0.8, 6.28, 1.8], (10, 4)
+    ):
         c = cam.Camera(roll, pitch, yaw, vfov, 64, 48)
         for rotation, kwargs in ((c.rotation, {}), (align.T @ c.rotation, {"align": align})):
             fast_u, fast_v = c.equirect_coordinates(4096, 2048, **kwargs)
             ref_u, ref_v = cam.direction_to_equirect(
-                cam.pixel_rays(64, 48, c.focal) @ rotation.T, 4096, 2048)
+                cam.pixel_rays(64, 48, c.focal) @ rotation.T, 4096, 2048
+            )
             wrap = (fast_u - ref_u + 2048) % 4096 - 2048  # the seam may land on either side
             assert np.abs(wrap).max() < 2e-3 and np.abs(fast_v - ref_v).max() < 2e-3
 

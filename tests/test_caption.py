@@ -17,19 +17,20 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from puffin4m import tables
-from puffin4m.config import CaptionConfig, PipelineConfig
-from puffin4m.panorama_io import encode_jpeg
+from puffin4m.engine import tables
+from puffin4m.engine.config import CaptionConfig, PipelineConfig
+from puffin4m.geometry.terms import photographic_terms
+from puffin4m.imaging.panorama_io import encode_jpeg
 from puffin4m.stages import caption
-from puffin4m.terms import photographic_terms
 from puffin4m.vlm.cache import ResponseCache
 from puffin4m.vlm.client import EndpointError, RetryPolicy, retry_after_seconds
 from puffin4m.vlm.requests import canonical_json, chat_body, chat_data, image_data_url, request_key
 from puffin4m.vlm.server import ChatServer, FaultPlan, completion_response, dry_run_answer
 
 MODELS = {"caption": "vl-7b", "distill": "text-7b", "reasoning": "vl-32b"}
-FAST = CaptionConfig(concurrency=8, max_attempts=4, timeout_s=0.5, backoff_s=0.01,
-                     max_backoff_s=2.0)
+FAST = CaptionConfig(
+    concurrency=8, max_attempts=4, timeout_s=0.5, backoff_s=0.01, max_backoff_s=2.0
+)
 SCENARIOS = (
     (None,),
     ("rate_limit", None),
@@ -59,12 +60,29 @@ def make_views(out: Path, count: int, seed: int = 0) -> list[dict]:
         path = out / "render" / file
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_bytes(encode_jpeg(rng.integers(0, 255, (16, 16, 3), dtype=np.uint8)))
-        rows.append({"view_id": view_id, "pano_id": f"pano{seed:04d}", "view_index": index,
-                     "file": file, "roll": roll, "pitch": pitch, "yaw": yaw, "vfov": vfov,
-                     "width": 16, "height": 16, "focal": 8 / math.tan(vfov / 2),
-                     "roll_term": terms["roll"], "pitch_term": terms["pitch"],
-                     "vfov_term": terms["vfov"], "vocabulary": "paper", "upsampling_factor": 1.0,
-                     "invalid_fraction": 0.0, "pano_width": 64, "pano_height": 32})
+        rows.append(
+            {
+                "view_id": view_id,
+                "pano_id": f"pano{seed:04d}",
+                "view_index": index,
+                "file": file,
+                "roll": roll,
+                "pitch": pitch,
+                "yaw": yaw,
+                "vfov": vfov,
+                "width": 16,
+                "height": 16,
+                "focal": 8 / math.tan(vfov / 2),
+                "roll_term": terms["roll"],
+                "pitch_term": terms["pitch"],
+                "vfov_term": terms["vfov"],
+                "vocabulary": "paper",
+                "upsampling_factor": 1.0,
+                "invalid_fraction": 0.0,
+                "pano_width": 64,
+                "pano_height": 32,
+            }
+        )
     tables.write_table(out / "render" / "labels.parquet", rows, tables.LABELS)
     return rows
 
@@ -102,8 +120,11 @@ def test_every_view_is_captioned_exactly_once_or_failed_with_a_reason(tmp_path):
             else:
                 assert row["status"] == "failed" and "gave up after 4 attempts" in row["reason"]
                 assert len(served) == 4 and row["attempts"] == 4
-                assert row["raw_answer"] == (None if scenario == ("server_error",) else
-                                             "I'm sorry, but I can't help with that request.")
+                assert row["raw_answer"] == (
+                    None
+                    if scenario == ("server_error",)
+                    else "I'm sorry, but I can't help with that request."
+                )
             if scenario[0] == "rate_limit":
                 assert served[1].time - served[0].time >= 1.0  # Retry-After: 1 honoured
         assert stats["passes"]["caption"]["ok"] + stats["passes"]["caption"]["failed"] == 24
@@ -125,13 +146,12 @@ def test_identical_requests_share_one_answer(tmp_path):
     with ChatServer() as server:
         caption.run(tmp_path, config(), MODELS, ["caption"], endpoint=server.url)
         assert len(server.log) == 1
-    assert {r["text"] for r in captions_table(tmp_path)} == {
-        captions_table(tmp_path)[0]["text"]}
+    assert {r["text"] for r in captions_table(tmp_path)} == {captions_table(tmp_path)[0]["text"]}
 
 
 RUN_STAGE = """
 import sys
-from puffin4m.config import CaptionConfig, PipelineConfig
+from puffin4m.engine.config import CaptionConfig, PipelineConfig
 from puffin4m.stages import caption
 config = PipelineConfig(caption=CaptionConfig(concurrency=3))
 caption.run(sys.argv[1], config, dict.fromkeys(("caption", "distill", "reasoning"), "m"),
@@ -146,8 +166,9 @@ def test_a_killed_run_resumes_without_asking_again(tmp_path):
         first = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         cache_file = caption.cache_path(tmp_path)
         deadline = time.time() + 30
-        while time.time() < deadline and (not cache_file.exists()
-                                          or cache_file.read_text().count("\n") < 25):
+        while time.time() < deadline and (
+            not cache_file.exists() or cache_file.read_text().count("\n") < 25
+        ):
             time.sleep(0.02)
         os.kill(first.pid, signal.SIGKILL)
         first.wait()
@@ -171,10 +192,16 @@ def answer_batch(requests: Path, results: Path, tweak=lambda index, line: line) 
         request = json.loads(text)
         assert request["method"] == "POST" and request["url"] == "/v1/chat/completions"
         body = request["body"]
-        line = {"id": f"batch_req_{index}", "custom_id": request["custom_id"],
-                "response": {"status_code": 200, "request_id": str(index),
-                             "body": completion_response(body, dry_run_answer(body))},
-                "error": None}
+        line = {
+            "id": f"batch_req_{index}",
+            "custom_id": request["custom_id"],
+            "response": {
+                "status_code": 200,
+                "request_id": str(index),
+                "body": completion_response(body, dry_run_answer(body)),
+            },
+            "error": None,
+        }
         lines.append(tweak(index, line))
     results.write_text("".join(t if isinstance(t, str) else json.dumps(t) + "\n" for t in lines))
 
@@ -213,13 +240,16 @@ def test_batch_round_trip_with_failed_and_unknown_lines(tmp_path):
     assert "refusal" in rows[views[2], "caption"]["reason"]
     assert rows[views[3], "caption"]["status"] == "pending"  # its line was not JSON
     assert rows[views[5], "caption"]["status"] == "pending"  # its line named another id
-    assert rows[views[4], "caption"]["status"] == "ok" and rows[views[4], "caption"]["via"] == "batch"
+    assert (
+        rows[views[4], "caption"]["status"] == "ok" and rows[views[4], "caption"]["via"] == "batch"
+    )
     # the second export: the distillation of the one caption that is ok, the two captions
     # that were never answered; failed ones only when asked to retry them
     caption.run(tmp_path, config(), MODELS, ["caption", "distill"], export_batch=requests)
-    assert sorted(json.loads(t)["custom_id"].split(":")[0] + ":" + json.loads(t)["custom_id"]
-                  .split(":")[1] for t in requests.read_text().splitlines()) == sorted(
-        [f"caption:{views[3]}", f"caption:{views[5]}", f"distill:{views[4]}"])
+    assert sorted(
+        json.loads(t)["custom_id"].split(":")[0] + ":" + json.loads(t)["custom_id"].split(":")[1]
+        for t in requests.read_text().splitlines()
+    ) == sorted([f"caption:{views[3]}", f"caption:{views[5]}", f"distill:{views[4]}"])
     caption.run(tmp_path, config(), MODELS, ["caption"], export_batch=requests, retry_failed=True)
     assert len(requests.read_text().splitlines()) == 5
     answer_batch(requests, results)
@@ -241,7 +271,9 @@ def test_online_and_batch_answers_agree(tmp_path):
     caption.run(offline, config(), MODELS, ["reasoning"], export_batch=offline / "in.jsonl")
     answer_batch(offline / "in.jsonl", offline / "out.jsonl")
     caption.run(offline, config(), MODELS, ["reasoning"], import_batch=offline / "out.jsonl")
-    texts = [[(r["text"], r["request_key"]) for r in captions_table(out)] for out in (online, offline)]
+    texts = [
+        [(r["text"], r["request_key"]) for r in captions_table(out)] for out in (online, offline)
+    ]
     assert texts[0] == texts[1] and all(t for t, _ in texts[0])
 
 
@@ -252,10 +284,10 @@ def test_missing_crops_and_wrong_endpoints(tmp_path):
         stats = caption.run(tmp_path, config(), MODELS, ["caption"], endpoint=server.url)
     assert stats["passes"]["caption"]["ok"] == 1
     assert "cannot read the crop" in captions_table(tmp_path)[0]["reason"]
-    with ChatServer() as server:
-        with pytest.raises(EndpointError, match="404"):
-            caption.run(tmp_path, config(), MODELS, ["reasoning"],
-                        endpoint=server.url.replace("/v1", "/v2"))
+    with ChatServer() as server, pytest.raises(EndpointError, match="404"):
+        caption.run(
+            tmp_path, config(), MODELS, ["reasoning"], endpoint=server.url.replace("/v1", "/v2")
+        )
     with pytest.raises(ValueError, match="exactly one"):
         caption.run(tmp_path, config(), MODELS)
     with pytest.raises(ValueError, match="no model"):
@@ -269,8 +301,18 @@ def test_the_command_line(tmp_path, monkeypatch):
 
     make_views(tmp_path, 2)
     with ChatServer() as server:
-        arguments = ["caption", str(tmp_path), "--endpoint", server.url, "--model", "m",
-                     "--model-reasoning", "big", "--passes", "reasoning,caption"]
+        arguments = [
+            "caption",
+            str(tmp_path),
+            "--endpoint",
+            server.url,
+            "--model",
+            "m",
+            "--model-reasoning",
+            "big",
+            "--passes",
+            "reasoning,caption",
+        ]
         result = CliRunner().invoke(main, arguments)
         assert result.exit_code == 0, result.output
         assert json.loads(result.stdout)["requests_sent"] == 4
@@ -305,8 +347,9 @@ def test_the_cache_survives_a_torn_line(tmp_path):
 
 def test_backoff_honours_retry_after_and_jitters():
     policy = RetryPolicy(backoff_s=1.0, max_backoff_s=8.0)
-    assert all(0.0 <= policy.delay(n) <= min(8.0, 2 ** (n - 1)) for n in range(1, 8)
-               for _ in range(20))
+    assert all(
+        0.0 <= policy.delay(n) <= min(8.0, 2 ** (n - 1)) for n in range(1, 8) for _ in range(20)
+    )
     assert 3.0 <= policy.delay(1, retry_after=3.0) <= 3.3
     assert policy.delay(1, retry_after=600.0) <= 8.8  # capped
     assert retry_after_seconds("2.5") == 2.5 and retry_after_seconds("soon") is None
@@ -320,5 +363,6 @@ def test_the_key_is_the_content_of_the_request(tmp_path):
     image = tmp_path / "crop.jpg"
     image.write_bytes(encode_jpeg(np.full((8, 8, 3), 200, np.uint8)))
     data = chat_data("m", 'Describe "this" café', {"max_tokens": 9}, image)
-    assert data == canonical_json(chat_body("m", 'Describe "this" café', {"max_tokens": 9},
-                                            image_data_url(image)))
+    assert data == canonical_json(
+        chat_body("m", 'Describe "this" café', {"max_tokens": 9}, image_data_url(image))
+    )

@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from puffin4m import synth, tables
 from puffin4m.cli import main
-from puffin4m.panorama_io import PanoramaLimits, read_panorama, write_image
-from puffin4m.perspective_fields import camera_map
+from puffin4m.engine import tables
+from puffin4m.geometry.perspective_fields import camera_map
+from puffin4m.imaging import synth
+from puffin4m.imaging.panorama_io import PanoramaLimits, read_panorama, write_image
 
 ROOT = Path(__file__).resolve().parents[1]
 ANY_IMAGE = PanoramaLimits(min_height=1, aspect_slack=10**6)  # read crops and previews too
@@ -31,9 +32,27 @@ def panorama(tmp_path):
 
 def test_single_view_any_size_and_format(runner, panorama, tmp_path):
     for name, size in (("wide.png", "320x180"), ("tall.jpg", "100x200")):
-        result = runner.invoke(main, ["render", "--pano", str(panorama), "--roll", "10",
-                                      "--pitch", "-20", "--yaw", "90", "--vfov", "70",
-                                      "--degrees", "--size", size, "--out", str(tmp_path / name)])
+        result = runner.invoke(
+            main,
+            [
+                "render",
+                "--pano",
+                str(panorama),
+                "--roll",
+                "10",
+                "--pitch",
+                "-20",
+                "--yaw",
+                "90",
+                "--vfov",
+                "70",
+                "--degrees",
+                "--size",
+                size,
+                "--out",
+                str(tmp_path / name),
+            ],
+        )
         assert result.exit_code == 0, result.output
         width, height = map(int, size.split("x"))
         crop = read_panorama(tmp_path / name, ANY_IMAGE).rgb
@@ -43,17 +62,51 @@ def test_single_view_any_size_and_format(runner, panorama, tmp_path):
 def test_single_view_errors_are_clear(runner, tmp_path, panorama):
     bad = tmp_path / "bad.jpg"
     bad.write_bytes(b"not an image")
-    result = runner.invoke(main, ["render", "--pano", str(bad), "--roll", "0", "--pitch", "0",
-                                  "--vfov", "1", "--out", str(tmp_path / "x.png")])
+    result = runner.invoke(
+        main,
+        [
+            "render",
+            "--pano",
+            str(bad),
+            "--roll",
+            "0",
+            "--pitch",
+            "0",
+            "--vfov",
+            "1",
+            "--out",
+            str(tmp_path / "x.png"),
+        ],
+    )
     assert result.exit_code != 0 and "bad.jpg" in result.output
-    result = runner.invoke(main, ["render", "--pano", str(panorama), "--out", str(tmp_path / "x.png")])
+    result = runner.invoke(
+        main, ["render", "--pano", str(panorama), "--out", str(tmp_path / "x.png")]
+    )
     assert result.exit_code != 0 and "--roll" in result.output
 
 
 def test_perspective_field_map_and_preview(runner, tmp_path):
-    result = runner.invoke(main, ["perspective-field", "--roll", "10", "--pitch", "20", "--vfov",
-                                  "60", "--degrees", "--width", "64", "--height", "48", "--out",
-                                  str(tmp_path / "map.npy"), "--png", str(tmp_path / "map.png")])
+    result = runner.invoke(
+        main,
+        [
+            "perspective-field",
+            "--roll",
+            "10",
+            "--pitch",
+            "20",
+            "--vfov",
+            "60",
+            "--degrees",
+            "--width",
+            "64",
+            "--height",
+            "48",
+            "--out",
+            str(tmp_path / "map.npy"),
+            "--png",
+            str(tmp_path / "map.png"),
+        ],
+    )
     assert result.exit_code == 0, result.output
     stored = np.load(tmp_path / "map.npy")
     assert stored.dtype == np.float16 and stored.shape == (3, 48, 64)
@@ -64,11 +117,14 @@ def test_perspective_field_map_and_preview(runner, tmp_path):
 
 
 def test_terms_command(runner):
-    result = runner.invoke(main, ["terms", "--roll", "-30", "--pitch", "3", "--vfov", "95",
-                                  "--degrees"])
-    assert json.loads(result.output) == {"roll": "large counterclockwise Dutch angle",
-                                         "pitch": "near straight-on shot",
-                                         "vfov": "ultra wide-angle"}
+    result = runner.invoke(
+        main, ["terms", "--roll", "-30", "--pitch", "3", "--vfov", "95", "--degrees"]
+    )
+    assert json.loads(result.output) == {
+        "roll": "large counterclockwise Dutch angle",
+        "pitch": "near straight-on shot",
+        "vfov": "ultra wide-angle",
+    }
     result = runner.invoke(main, ["terms", "--roll", "nan", "--pitch", "0", "--vfov", "1"])
     assert result.exit_code != 0 and "NaN" in result.output
 

@@ -1,21 +1,30 @@
-"""Cross-view pairs and photography groups from the render stage (issue 6, render side)."""
+"""Cross-view pairs and photography groups from the render stage."""
 
 import math
 
 import numpy as np
 import pytest
 
-from puffin4m import synth, texts
-from puffin4m.config import PipelineConfig, RenderConfig, RunConfig
-from puffin4m.panorama_io import write_image
-from puffin4m.sampling import sample_cross_view, sample_photography
+from puffin4m.engine.config import PipelineConfig, RenderConfig, RunConfig
+from puffin4m.engine.tables import read_table
+from puffin4m.geometry.sampling import sample_cross_view, sample_photography
+from puffin4m.imaging import synth
+from puffin4m.imaging.panorama_io import write_image
 from puffin4m.stages import ingest, render
-from puffin4m.tables import read_table
+from puffin4m.text import formats
 
-CONFIG = PipelineConfig(pipeline=RunConfig(chunk_digits=1),
-                        render=RenderConfig(width=64, height=48, min_views=4, max_views=4,
-                                            cross_view_targets=6, photography_groups=2,
-                                            photography_neighbours=5))
+CONFIG = PipelineConfig(
+    pipeline=RunConfig(chunk_digits=1),
+    render=RenderConfig(
+        width=64,
+        height=48,
+        min_views=4,
+        max_views=4,
+        cross_view_targets=6,
+        photography_groups=2,
+        photography_neighbours=5,
+    ),
+)
 
 
 @pytest.fixture(scope="module")
@@ -39,18 +48,23 @@ def test_pairs_come_from_one_panorama_with_a_level_initial_view(out):
         assert pair["init_file"].startswith(chunk) and pair["file"].startswith(chunk)
         assert (out / "render" / pair["init_file"]).is_file()
         assert 0.0 <= pair["yaw_deviation"] < 2 * math.pi
-        assert pair["yaw_deviation"] == pytest.approx(texts.wrap_yaw(pair["yaw"] - pair["init_yaw"]))
-        numbers, deviation = texts.parse_cross_view_target(texts.cross_view_target(
-            pair["roll"], pair["pitch"], pair["vfov"], pair["yaw_deviation"]))
+        assert pair["yaw_deviation"] == pytest.approx(
+            formats.wrap_yaw(pair["yaw"] - pair["init_yaw"])
+        )
+        numbers, deviation = formats.parse_cross_view_target(
+            formats.cross_view_target(
+                pair["roll"], pair["pitch"], pair["vfov"], pair["yaw_deviation"]
+            )
+        )
         assert numbers == pytest.approx((pair["roll"], pair["pitch"], pair["vfov"]), abs=5e-5)
         assert deviation == pytest.approx(pair["yaw_deviation"], abs=5e-5)
     assert len({p["init_file"] for p in pairs}) == 3  # one initial view per panorama
 
 
 def test_yaw_deviation_wraps_across_the_meridian():
-    assert texts.yaw_deviation(6.0, 0.5) == pytest.approx(0.5 + 2 * math.pi - 6.0)
-    assert texts.yaw_deviation(0.5, 6.0) == pytest.approx(5.5)
-    assert texts.yaw_deviation(1.0, 1.0) == 0.0
+    assert formats.yaw_deviation(6.0, 0.5) == pytest.approx(0.5 + 2 * math.pi - 6.0)
+    assert formats.yaw_deviation(0.5, 6.0) == pytest.approx(5.5)
+    assert formats.yaw_deviation(1.0, 1.0) == 0.0
 
 
 def test_photography_offsets_are_differences_of_the_stored_cameras(out):

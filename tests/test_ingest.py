@@ -4,10 +4,10 @@ import os
 
 import numpy as np
 
-from puffin4m.config import PipelineConfig
-from puffin4m.panorama_io import write_image
+from puffin4m.engine.config import PipelineConfig
+from puffin4m.engine.tables import read_table
+from puffin4m.imaging.panorama_io import write_image
 from puffin4m.stages import ingest
-from puffin4m.tables import read_table
 
 
 def gradient(seed):
@@ -23,16 +23,23 @@ def test_ingest_table_with_metadata_and_duplicates(tmp_path):
     (folder / "nested" / "a_again.png").write_bytes((folder / "a.png").read_bytes())
     meta = tmp_path / "meta.csv"
     meta.write_text("file,scene,location\na.png,indoor,Paris\nb.png,outdoor,Oslo\n")
-    summary = ingest.run(folder, tmp_path / "out", PipelineConfig(), source="unit-test",
-                         license="CC0-1.0", meta=meta)
+    summary = ingest.run(
+        folder, tmp_path / "out", PipelineConfig(), source="unit-test", license="CC0-1.0", meta=meta
+    )
     assert summary == {"panoramas": {"ok": 2, "failed": 0}, "duplicates": 1}
-    rows = {os.path.basename(r["path"]): r
-            for r in read_table(ingest.table_path(tmp_path / "out")).to_pylist()}
+    rows = {
+        os.path.basename(r["path"]): r
+        for r in read_table(ingest.table_path(tmp_path / "out")).to_pylist()
+    }
     assert set(rows) == {"a.png", "b.png"}
     a = rows["a.png"]
     assert a["duplicates"] == [str(folder / "nested" / "a_again.png")]
-    assert (a["scene"], a["location"], a["source"], a["license"]) == ("indoor", "Paris",
-                                                                      "unit-test", "CC0-1.0")
+    assert (a["scene"], a["location"], a["source"], a["license"]) == (
+        "indoor",
+        "Paris",
+        "unit-test",
+        "CC0-1.0",
+    )
     assert a["pano_id"] == a["sha256"][:16] and (a["width"], a["height"]) == (256, 128)
     assert (a["format"], a["bit_depth"], a["channels"]) == ("png", 8, 3)
 
@@ -44,8 +51,11 @@ def test_unchanged_files_are_not_hashed_again(tmp_path, monkeypatch):
     write_image(folder / "b.png", gradient(1))
     described = []
     original = ingest.describe
-    monkeypatch.setattr(ingest, "describe", lambda path, limits: (described.append(path.name),
-                                                                   original(path, limits))[1])
+    monkeypatch.setattr(
+        ingest,
+        "describe",
+        lambda path, limits: (described.append(path.name), original(path, limits))[1],
+    )
     ingest.run(folder, tmp_path / "out", PipelineConfig())
     assert described == ["b.png"]
     assert len(ingest.panoramas(tmp_path / "out")) == 2

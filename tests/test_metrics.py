@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from puffin4m import evaluation, metrics
-from puffin4m.camera import focal_from_vfov, gravity_in_camera
-from puffin4m.perspective_fields import camera_map, horizon_segment
+from puffin4m.benchmarks import evaluate, metrics
+from puffin4m.geometry.camera import focal_from_vfov, gravity_in_camera
+from puffin4m.geometry.perspective_fields import camera_map, horizon_segment
 
 DEG = np.pi / 180.0
 
@@ -17,8 +17,9 @@ DEG = np.pi / 180.0
 def test_auc_matches_geocalib_clipped_and_unclipped():
     errors = [0.5, 2.0, 4.0, 8.0, 20.0]
     np.testing.assert_allclose(metrics.error_auc(errors), [0.20, 0.42, 0.59], atol=0.005)
-    np.testing.assert_allclose(metrics.error_auc(errors, min_error=None), [0.15, 0.42, 0.59],
-                               atol=0.005)
+    np.testing.assert_allclose(
+        metrics.error_auc(errors, min_error=None), [0.15, 0.42, 0.59], atol=0.005
+    )
 
 
 def equal_errors_auc(error: float, count: int, threshold: float, min_error: float = 0.0):
@@ -30,8 +31,9 @@ def equal_errors_auc(error: float, count: int, threshold: float, min_error: floa
 def test_auc_of_equal_errors_follows_the_recall_curve():
     errors = np.full(7, 2.0)
     np.testing.assert_allclose(metrics.error_auc(errors, [5.0]), [equal_errors_auc(2, 7, 5, 1)])
-    np.testing.assert_allclose(metrics.error_auc(errors, [5.0], min_error=None),
-                               [equal_errors_auc(2, 7, 5)])
+    np.testing.assert_allclose(
+        metrics.error_auc(errors, [5.0], min_error=None), [equal_errors_auc(2, 7, 5)]
+    )
 
 
 def test_failed_predictions_count_as_misses_not_zeros():
@@ -62,9 +64,12 @@ def test_field_errors_of_a_pitch_offset():
 
 
 def test_parse_camera_text_formats():
-    parse = evaluation.parse_camera_text
+    parse = evaluate.parse_camera_text
     assert parse("<think>tilted</think><answer>0.1745, -0.3491, 1.0472</answer>") == (
-        0.1745, -0.3491, 1.0472)
+        0.1745,
+        -0.3491,
+        1.0472,
+    )
     assert parse("<answer>1, 2, 3</answer> then <answer>0.1, 0.2, 0.3</answer>") == (0.1, 0.2, 0.3)
     sentence = "The camera parameters (roll, pitch, and field-of-view) are: -0.05, 0.3, 1.2."
     assert parse(sentence) == (-0.05, 0.3, 1.2)
@@ -72,8 +77,12 @@ def test_parse_camera_text_formats():
     assert parse("<answer>0.1, 0.2</answer>") is None
 
 
-GT = [("a.jpg", 0.1, -0.2, 1.0), ("b.jpg", -0.3, 0.25, 0.6), ("c.jpg", 0.0, 0.0, 1.5),
-      ("d.jpg", 0.2, 0.1, 0.8)]
+GT = [
+    ("a.jpg", 0.1, -0.2, 1.0),
+    ("b.jpg", -0.3, 0.25, 0.6),
+    ("c.jpg", 0.0, 0.0, 1.5),
+    ("d.jpg", 0.2, 0.1, 0.8),
+]
 
 
 @pytest.fixture
@@ -94,11 +103,11 @@ def test_csv_predictions_with_known_errors(tmp_path, cameras_csv):
         writer = csv.writer(handle)
         writer.writerow(["fname", "roll", "pitch", "vfov"])
         for name, roll, pitch, vfov in GT:
-            writer.writerow([name.replace(".jpg", ".png"), roll + 2 * DEG, pitch - 3 * DEG,
-                             vfov + 4 * DEG])
-    scores = evaluation.score(evaluation.read_cameras_csv(cameras_csv),
-                              evaluation.read_predictions(pred))
-    report = evaluation.summarize(scores, "Puffin-Und")
+            writer.writerow(
+                [name.replace(".jpg", ".png"), roll + 2 * DEG, pitch - 3 * DEG, vfov + 4 * DEG]
+            )
+    scores = evaluate.score(evaluate.read_cameras_csv(cameras_csv), evaluate.read_predictions(pred))
+    report = evaluate.summarize(scores, "Puffin-Und")
     assert report["scored"] == 4 and report["failed"] == 0
     for name, error in (("roll", 2.0), ("pitch", 3.0), ("vfov", 4.0)):
         row = report["parameters"][name]
@@ -107,7 +116,7 @@ def test_csv_predictions_with_known_errors(tmp_path, cameras_csv):
         assert row["auc"]["1"] == 0.0
         assert row["auc"]["10"] == pytest.approx(equal_errors_auc(error, 4, 10, 1))
     assert report["auc"]["clipped_below_deg"] == 1.0
-    unclipped = evaluation.summarize(scores, "Puffin-Und", clipped=False)
+    unclipped = evaluate.summarize(scores, "Puffin-Und", clipped=False)
     assert unclipped["auc"]["clipped_below_deg"] is None
     assert unclipped["parameters"]["roll"]["auc"]["5"] == pytest.approx(equal_errors_auc(2, 4, 5))
 
@@ -116,8 +125,13 @@ def test_jsonl_failures_are_counted_with_reasons(tmp_path, cameras_csv):
     lines = [
         json.dumps({"id": "a.jpg", "output_text": "<answer>0.1, -0.2, 1.0</answer>"}),
         json.dumps({"id": "b", "output_text": "I cannot tell the camera."}),
-        json.dumps({"fname": "c.jpg", "output_text": "The camera parameters (roll, pitch, and "
-                    "field-of-view) are: 0.0, 0.0, 1.5."}),
+        json.dumps(
+            {
+                "fname": "c.jpg",
+                "output_text": "The camera parameters (roll, pitch, and "
+                "field-of-view) are: 0.0, 0.0, 1.5.",
+            }
+        ),
         json.dumps({"fname": "c.jpg", "output_text": "<answer>0.0, 0.0, 1.5</answer>"}),
         json.dumps({"output_text": "<answer>0.0, 0.0, 1.5</answer>"}),
         "{not json",
@@ -125,33 +139,38 @@ def test_jsonl_failures_are_counted_with_reasons(tmp_path, cameras_csv):
     ]
     pred = tmp_path / "pred.jsonl"
     pred.write_text("\n".join(lines) + "\n")
-    scores = evaluation.score(evaluation.read_cameras_csv(cameras_csv),
-                              evaluation.read_predictions(pred))
-    report = evaluation.summarize(scores, "Puffin-Und")
+    scores = evaluate.score(evaluate.read_cameras_csv(cameras_csv), evaluate.read_predictions(pred))
+    report = evaluate.summarize(scores, "Puffin-Und")
     assert (report["scored"], report["failed"]) == (1, 3)
     reasons = {f["fname"]: f["reason"] for f in report["failures"]}
-    assert reasons == {"b.jpg": "no camera answer in the model output",
-                       "c.jpg": "more than one prediction", "d.jpg": "no prediction"}
+    assert reasons == {
+        "b.jpg": "no camera answer in the model output",
+        "c.jpg": "more than one prediction",
+        "d.jpg": "no prediction",
+    }
     assert report["parameters"]["roll"]["mean_deg"] == pytest.approx(0.0)
     assert report["parameters"]["roll"]["auc"]["10"] == pytest.approx(0.25)  # 1 of 4, not 4 of 4
     assert len(report["unmatched_predictions"]) == 3  # zzz, the line without id, the bad JSON
-    table = evaluation.markdown(report)
+    table = evaluate.markdown(report)
     assert "1 of 4 images scored, 3 failed" in table and "| roll | 0.00 | 0.00 |" in table
 
 
 def test_gen_scores_fields_from_cameras_and_from_maps(tmp_path, cameras_csv):
-    truth = evaluation.read_cameras_csv(cameras_csv)
+    truth = evaluate.read_cameras_csv(cameras_csv)
     maps = tmp_path / "maps"
     maps.mkdir()
     offsets = (1.0, 2.0, 0.0, 0.0)  # pitch error in degrees per image
     for (name, roll, pitch, vfov), offset in zip(GT, offsets):
-        np.save(maps / name.replace(".jpg", ".npy"),
-                camera_map(roll, pitch + offset * DEG, vfov, 64, 48, dtype=np.float32))
+        np.save(
+            maps / name.replace(".jpg", ".npy"),
+            camera_map(roll, pitch + offset * DEG, vfov, 64, 48, dtype=np.float32),
+        )
     np.save(maps / "d.npy", camera_map(0.2, 0.1, 0.8, 32, 32, dtype=np.float32))  # wrong size
-    scores = evaluation.score(truth, evaluation.read_predictions(maps), with_fields=True)
-    report = evaluation.summarize(scores, "Puffin-Gen")
-    assert report["failures"] == [{"fname": "d.jpg", "reason": "camera map is 32 x 32, the "
-                                   "image 64 x 48"}]
+    scores = evaluate.score(truth, evaluate.read_predictions(maps), with_fields=True)
+    report = evaluate.summarize(scores, "Puffin-Gen")
+    assert report["failures"] == [
+        {"fname": "d.jpg", "reason": "camera map is 32 x 32, the image 64 x 48"}
+    ]
     np.testing.assert_allclose(scores.fields["gravity"][:3], offsets[:3], atol=1e-4)
     assert report["fields"]["gravity"]["mean_deg"] == pytest.approx(1.0, abs=1e-4)
     assert report["fields"]["gravity"]["median_deg"] == pytest.approx(1.0, abs=1e-4)
@@ -180,16 +199,22 @@ def test_report_files_and_plots(tmp_path, cameras_csv):
     pred.write_text(json.dumps({"id": "a.jpg", "output_text": "<answer>0.1, -0.2, 1.0</answer>"}))
     images = tmp_path / "images"
     images.mkdir()
-    from puffin4m.panorama_io import write_image
+    from puffin4m.imaging.panorama_io import write_image
+
     write_image(images / "a.jpg", np.full((48, 64, 3), 128, np.uint8))
     write_image(images / "b.jpg", np.full((48, 64, 3), 90, np.uint8))
-    scores = evaluation.score(evaluation.read_cameras_csv(cameras_csv),
-                              evaluation.read_predictions(pred))
-    report = evaluation.summarize(scores, "Puffin-Und")
-    written = evaluation.write_report(tmp_path / "report", report, scores, images, horizons=4)
+    scores = evaluate.score(evaluate.read_cameras_csv(cameras_csv), evaluate.read_predictions(pred))
+    report = evaluate.summarize(scores, "Puffin-Und")
+    written = evaluate.write_report(tmp_path / "report", report, scores, images, horizons=4)
     names = sorted(p.relative_to(tmp_path / "report").as_posix() for p in written)
-    assert names == ["errors.png", "horizons/a.png", "horizons/b.png", "scatter.png",
-                     "scores.json", "scores.md"]
+    assert names == [
+        "errors.png",
+        "horizons/a.png",
+        "horizons/b.png",
+        "scatter.png",
+        "scores.json",
+        "scores.md",
+    ]
     for path in written:
         if path.suffix == ".png":
             assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -1,4 +1,4 @@
-"""Tests for puffin4m.panorama_io: every format round trip, conversions, masks, and bad inputs."""
+"""Tests for puffin4m.imaging.panorama_io: every format round trip, conversions, masks, and bad inputs."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
-from puffin4m.panorama_io import (
+from puffin4m.imaging.panorama_io import (
     PanoramaError,
     PanoramaLimits,
     ToneMap,
@@ -272,8 +272,16 @@ def _bad_input(tmp_path, case):
 
 
 BAD_CASES = [
-    "missing", "empty", "text", "truncated_jpg", "truncated_png", "aspect", "small", "pixels",
-    "mask_size", "truncated_mask",
+    "missing",
+    "empty",
+    "text",
+    "truncated_jpg",
+    "truncated_png",
+    "aspect",
+    "small",
+    "pixels",
+    "mask_size",
+    "truncated_mask",
 ]
 HEADER_CASES = ["missing", "empty", "text", "aspect", "small", "pixels"]
 
@@ -323,12 +331,24 @@ def test_panorama_error_pickles():
 def test_find_panoramas_skips_masks_and_non_images(tmp_path):
     (tmp_path / "sub" / "deeper").mkdir(parents=True)
     (tmp_path / "odd.jpg").mkdir()  # a directory with an image extension
-    for name in ["b.jpg", "a.EXR", "a.mask.png", "notes.txt", "sub/c.PNG", "sub/c.mask.png",
-                 "sub/deeper/d.webp", "sub/deeper/readme"]:
+    for name in [
+        "b.jpg",
+        "a.EXR",
+        "a.mask.png",
+        "notes.txt",
+        "sub/c.PNG",
+        "sub/c.mask.png",
+        "sub/deeper/d.webp",
+        "sub/deeper/readme",
+    ]:
         (tmp_path / name).write_bytes(b"x")
     found = find_panoramas(tmp_path)
-    assert found == [tmp_path / "a.EXR", tmp_path / "b.jpg", tmp_path / "sub" / "c.PNG",
-                     tmp_path / "sub" / "deeper" / "d.webp"]
+    assert found == [
+        tmp_path / "a.EXR",
+        tmp_path / "b.jpg",
+        tmp_path / "sub" / "c.PNG",
+        tmp_path / "sub" / "deeper" / "d.webp",
+    ]
 
 
 def test_find_panoramas_needs_a_directory(tmp_path):

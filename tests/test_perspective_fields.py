@@ -1,9 +1,15 @@
 import numpy as np
 import pytest
 
-from puffin4m.camera import camera_to_world, pixel_rays
-from puffin4m.perspective_fields import (camera_from_field, camera_from_map, camera_map,
-                                         latitude_field, split_camera_map, up_field)
+from puffin4m.geometry.camera import camera_to_world, pixel_rays
+from puffin4m.geometry.perspective_fields import (
+    camera_from_field,
+    camera_from_map,
+    camera_map,
+    latitude_field,
+    split_camera_map,
+    up_field,
+)
 
 DEG = np.pi / 180.0
 
@@ -50,8 +56,9 @@ def test_camera_recovered_from_noiseless_fields_across_the_sampling_ranges():
         roll, pitch = rng.uniform(-45 * DEG, 45 * DEG, 2)
         vfov = rng.uniform(20 * DEG, 105 * DEG)
         w, h = rng.choice([512, 640, 333]), rng.choice([512, 480, 301])
-        estimate = camera_from_field(up_field(roll, pitch, vfov, w, h),
-                                     latitude_field(roll, pitch, vfov, w, h))
+        estimate = camera_from_field(
+            up_field(roll, pitch, vfov, w, h), latitude_field(roll, pitch, vfov, w, h)
+        )
         np.testing.assert_allclose(estimate, (roll, pitch, vfov), atol=1e-6)
 
 

@@ -14,14 +14,14 @@ import numpy as np
 import pytest
 import webdataset as wds
 
-from puffin4m import synth
-from puffin4m.config import load_config
-from puffin4m.dataset import camera_map_from_sample
-from puffin4m.executor import Executor
-from puffin4m.panorama_io import write_image
+from puffin4m.engine.config import load_config
+from puffin4m.engine.executor import Executor
+from puffin4m.engine.tables import read_table
+from puffin4m.imaging import synth
+from puffin4m.imaging.panorama_io import write_image
+from puffin4m.outputs.reader import camera_map_from_sample
 from puffin4m.pipeline import run as run_pipeline
 from puffin4m.pipeline import status
-from puffin4m.tables import read_table
 
 SCHEMA = Path(__file__).resolve().parents[1] / "schemas" / "sample.schema.json"
 CONFIG = """
@@ -73,13 +73,18 @@ BAD = {"truncated.jpg", "empty.png", "noise.jpg", "notes.png", "square.png"}
 
 
 def cli(*args, **kwargs):
-    return subprocess.run([sys.executable, "-m", "puffin4m", *map(str, args)],
-                          capture_output=True, text=True, **kwargs)
+    return subprocess.run(
+        [sys.executable, "-m", "puffin4m", *map(str, args)],
+        capture_output=True,
+        text=True,
+        **kwargs,
+    )
 
 
 def tree_bytes(folder: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(folder)): p.read_bytes()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()
+    }
 
 
 @pytest.fixture(scope="module")
@@ -99,8 +104,14 @@ def test_good_panoramas_are_all_sharded_and_bad_ones_recorded(reference):
     ingest = read_table(reference / "ingest" / "panoramas.parquet").to_pylist()
     room = next(r for r in ingest if r["path"].endswith("room_0.jpg"))
     assert [Path(p).name for p in room["duplicates"]] == ["copy_of_room_0.jpg"]
-    keys = [s["__key__"] for s in wds.WebDataset(str(reference / "shards" / "single-{000000..000004}.tar"),
-                                                  shardshuffle=False, empty_check=False)]
+    keys = [
+        s["__key__"]
+        for s in wds.WebDataset(
+            str(reference / "shards" / "single-{000000..000004}.tar"),
+            shardshuffle=False,
+            empty_check=False,
+        )
+    ]
     labels = read_table(reference / "render" / "labels.parquet")
     assert sorted(keys) == sorted(labels["view_id"].to_pylist()) and len(keys) == 24
 
@@ -130,7 +141,12 @@ def test_shards_read_back_with_webdataset_and_wids(reference):
     index = read_table(folder / "single-000000.index.parquet").to_pylist()
     tar = (folder / "single-000000.tar").read_bytes()
     for entry in index:  # offsets point at each sample's first member header
-        assert tar[entry["offset"]:entry["offset"] + 100].rstrip(b"\0").decode().startswith(entry["key"])
+        assert (
+            tar[entry["offset"] : entry["offset"] + 100]
+            .rstrip(b"\0")
+            .decode()
+            .startswith(entry["key"])
+        )
 
 
 def test_two_workers_give_the_same_bytes(tmp_path, pano_dir, config_path, reference):
@@ -140,8 +156,17 @@ def test_two_workers_give_the_same_bytes(tmp_path, pano_dir, config_path, refere
 
 def test_shard_jobs_then_merge_give_the_same_bytes(tmp_path, pano_dir, config_path, reference):
     for index in range(3):
-        result = cli("run", "--pano-dir", pano_dir, "--out", tmp_path, "--config", config_path,
-                     "--shard", f"{index}/3")
+        result = cli(
+            "run",
+            "--pano-dir",
+            pano_dir,
+            "--out",
+            tmp_path,
+            "--config",
+            config_path,
+            "--shard",
+            f"{index}/3",
+        )
         assert result.returncode == 0, result.stderr
     assert not (tmp_path / "shards").exists()  # shard jobs leave the dataset-level steps
     result = cli("run", "--pano-dir", pano_dir, "--out", tmp_path, "--config", config_path)
@@ -151,20 +176,45 @@ def test_shard_jobs_then_merge_give_the_same_bytes(tmp_path, pano_dir, config_pa
 
 def test_ray_executor_gives_the_same_bytes(tmp_path, pano_dir, config_path, reference):
     pytest.importorskip("ray")
-    result = cli("run", "--pano-dir", pano_dir, "--out", tmp_path, "--config", config_path,
-                 "--executor", "ray", "--workers", "2", timeout=600)
+    result = cli(
+        "run",
+        "--pano-dir",
+        pano_dir,
+        "--out",
+        tmp_path,
+        "--config",
+        config_path,
+        "--executor",
+        "ray",
+        "--workers",
+        "2",
+        timeout=600,
+    )
     assert result.returncode == 0, result.stderr
     assert tree_bytes(tmp_path) == tree_bytes(reference)
 
 
 def test_killed_runs_resume_to_the_same_bytes(tmp_path, pano_dir, config_path, reference):
     rng = np.random.default_rng(0)
-    command = [sys.executable, "-m", "puffin4m", "run", "--pano-dir", str(pano_dir),
-               "--out", str(tmp_path), "--config", str(config_path), "--workers", "2"]
+    command = [
+        sys.executable,
+        "-m",
+        "puffin4m",
+        "run",
+        "--pano-dir",
+        str(pano_dir),
+        "--out",
+        str(tmp_path),
+        "--config",
+        str(config_path),
+        "--workers",
+        "2",
+    ]
     kills = 0
     for delay in rng.uniform(1.0, 6.0, 4):
-        process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                   start_new_session=True)
+        process = subprocess.Popen(
+            command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+        )
         time.sleep(delay)
         if process.poll() is None:
             os.killpg(process.pid, signal.SIGKILL)  # the pool workers die with it
@@ -193,8 +243,11 @@ def test_status_reports_done_failed_and_pending(tmp_path, pano_dir, config_path,
 def test_retry_failed_redoes_only_chunks_with_failures(tmp_path, pano_dir, config_path, reference):
     shutil.copytree(reference, tmp_path / "out")
     out, config = tmp_path / "out", load_config(config_path)
-    failing = [p.parent.name for p in (out / "render" / "chunks").rglob("status.parquet")
-               if "failed" in read_table(p)["status"].to_pylist()]
+    failing = [
+        p.parent.name
+        for p in (out / "render" / "chunks").rglob("status.parquet")
+        if "failed" in read_table(p)["status"].to_pylist()
+    ]
     assert failing  # truncated.jpg passes the header checks and fails to decode
     assert run_pipeline(pano_dir, out, config)["render"]["chunks_run"] == 0
     retried = run_pipeline(pano_dir, out, config, retry_failed=True)

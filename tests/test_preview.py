@@ -9,17 +9,23 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from puffin4m import preview, synth, tables
-from puffin4m.camera import Camera
 from puffin4m.cli import main
-from puffin4m.panorama_io import write_image
-from puffin4m.perspective_fields import horizon_segment, latitude_field, up_field
-from puffin4m.renderer import render_views
+from puffin4m.engine import tables
+from puffin4m.geometry.camera import Camera
+from puffin4m.geometry.perspective_fields import horizon_segment, latitude_field, up_field
+from puffin4m.geometry.terms import load_vocabulary
+from puffin4m.imaging import synth
+from puffin4m.imaging.panorama_io import write_image
+from puffin4m.imaging.renderer import render_views
+from puffin4m.inspect import preview
+from puffin4m.inspect.visualize import (
+    HORIZON_COLOUR,
+    VERTICAL_COLOUR,
+    camera_overlay,
+    vertical_vanishing_point,
+)
 from puffin4m.stages import aesthetic, render
 from puffin4m.stages.render import label_row
-from puffin4m.terms import load_vocabulary
-from puffin4m.visualize import (HORIZON_COLOUR, VERTICAL_COLOUR, camera_overlay,
-                                vertical_vanishing_point)
 
 DEG = math.pi / 180.0
 
@@ -57,13 +63,17 @@ def test_vertical_vanishing_point_is_where_the_up_vectors_meet(pitch_deg, kind):
     # up vectors converge to the zenith and spread from the nadir
     np.testing.assert_allclose(alignment, 1.0 if kind == "zenith" else -1.0, atol=1e-9)
     centre_to_point = vanishing.point - (w / 2, h / 2)
-    np.testing.assert_allclose(vanishing.direction, centre_to_point / np.linalg.norm(centre_to_point))
+    np.testing.assert_allclose(
+        vanishing.direction, centre_to_point / np.linalg.norm(centre_to_point)
+    )
 
 
 def test_vertical_vanishing_point_at_infinity_points_up_the_image():
     vanishing = vertical_vanishing_point(20 * DEG, 0.0, 60 * DEG, 64, 64)
     assert vanishing.point is None and not vanishing.inside(64, 64)
-    np.testing.assert_allclose(vanishing.direction, up_field(20 * DEG, 0.0, 60 * DEG, 64, 64)[32, 32])
+    np.testing.assert_allclose(
+        vanishing.direction, up_field(20 * DEG, 0.0, 60 * DEG, 64, 64)[32, 32]
+    )
 
 
 def colour_mask(image: np.ndarray, colour, tolerance: int = 40) -> np.ndarray:
@@ -80,12 +90,16 @@ def test_overlay_draws_the_horizon_and_vanishing_point_where_the_labels_put_them
     ys, xs = np.nonzero(colour_mask(drawn, HORIZON_COLOUR) & ~inset)
     assert len(xs) > 200
     crop_points = (np.stack([xs, ys], axis=-1) + 0.5) / scale - 0.5
-    assert distance_to_line(crop_points, horizon_segment(roll, pitch, vfov, width, height)).max() < 4
+    assert (
+        distance_to_line(crop_points, horizon_segment(roll, pitch, vfov, width, height)).max() < 4
+    )
     vanishing = vertical_vanishing_point(roll, pitch, vfov, width, height)
     assert vanishing.inside(width, height)
     ys, xs = np.nonzero(colour_mask(drawn, VERTICAL_COLOUR) & ~inset)
-    ring = np.hypot(xs - ((vanishing.point[0] + 0.5) * scale - 0.5),
-                    ys - ((vanishing.point[1] + 0.5) * scale - 0.5))
+    ring = np.hypot(
+        xs - ((vanishing.point[0] + 0.5) * scale - 0.5),
+        ys - ((vanishing.point[1] + 0.5) * scale - 0.5),
+    )
     assert np.median(ring) == pytest.approx(6, abs=1.5)  # the ring of radius 6 around it
 
 
@@ -93,15 +107,19 @@ def test_overlay_draws_the_horizon_and_vanishing_point_where_the_labels_put_them
 def rendered():
     """Views of a synthetic outdoor panorama: a cross-view pair and a photography group, as
     (images, label rows)."""
-    cameras = [Camera(0.0, 0.0, 0.0, 60 * DEG, 128, 96),  # pair: initial
-               Camera(10 * DEG, 20 * DEG, 100 * DEG, 70 * DEG, 128, 96),  # pair: target
-               Camera(0.0, 5 * DEG, 1.0, 50 * DEG, 128, 96),  # group: initial
-               Camera(0.0, 15 * DEG, 1.2, 50 * DEG, 128, 96),
-               Camera(0.0, -10 * DEG, 0.8, 50 * DEG, 128, 96)]
+    cameras = [
+        Camera(0.0, 0.0, 0.0, 60 * DEG, 128, 96),  # pair: initial
+        Camera(10 * DEG, 20 * DEG, 100 * DEG, 70 * DEG, 128, 96),  # pair: target
+        Camera(0.0, 5 * DEG, 1.0, 50 * DEG, 128, 96),  # group: initial
+        Camera(0.0, 15 * DEG, 1.2, 50 * DEG, 128, 96),
+        Camera(0.0, -10 * DEG, 0.8, 50 * DEG, 128, 96),
+    ]
     pano = synth.to_srgb8(synth.outdoor(512, 0))
     images = list(render_views(pano.copy(), cameras))
-    labels = [label_row(c, "0123456789abcdef", i, 512, 256, "paper", 0.0, "0")
-              for i, c in enumerate(cameras)]
+    labels = [
+        label_row(c, "0123456789abcdef", i, 512, 256, "paper", 0.0, "0")
+        for i, c in enumerate(cameras)
+    ]
     return images, labels
 
 
@@ -110,12 +128,16 @@ def test_pair_panel_shows_both_views_with_their_cameras(rendered):
     panel = preview.pair_panel(images[0], labels[0], images[1], labels[1])
     tile = preview.view_tile(images[1], labels[1], "target: yaw deviation 100.0 deg")
     assert panel.shape == (tile.shape[0] + 2 * preview.GAP, 2 * tile.shape[1] + 3 * preview.GAP, 3)
-    target = panel[preview.GAP:preview.GAP + tile.shape[0],
-                   2 * preview.GAP + tile.shape[1]:2 * preview.GAP + 2 * tile.shape[1]]
+    target = panel[
+        preview.GAP : preview.GAP + tile.shape[0],
+        2 * preview.GAP + tile.shape[1] : 2 * preview.GAP + 2 * tile.shape[1],
+    ]
     np.testing.assert_array_equal(target, tile)  # the heading names the yaw deviation
     # the initial view (roll = pitch = 0) has its horizon straight across the middle row
     picture_h = round(preview.TILE_WIDTH * 96 / 128)
-    initial = panel[preview.GAP:preview.GAP + picture_h, preview.GAP:preview.GAP + preview.TILE_WIDTH]
+    initial = panel[
+        preview.GAP : preview.GAP + picture_h, preview.GAP : preview.GAP + preview.TILE_WIDTH
+    ]
     rows = np.nonzero(colour_mask(initial, HORIZON_COLOUR).any(axis=1))[0]
     assert rows.min() >= picture_h / 2 - 3 and rows.max() <= picture_h / 2 + 2
 
@@ -127,7 +149,7 @@ def test_group_panel_frames_only_the_best_view(rendered):
     framed = []
     for index in range(3):
         x0 = preview.GAP + index * (tile_w + preview.GAP)
-        left_edge = panel[preview.GAP + 10:preview.GAP + 60, x0 + 1]
+        left_edge = panel[preview.GAP + 10 : preview.GAP + 60, x0 + 1]
         framed.append(bool(colour_mask(left_edge, preview.BEST_COLOUR, 5).all()))
     assert framed == [False, True, False]
 
@@ -152,35 +174,60 @@ def test_sheets_of_the_render_tables(rendered, tmp_path):
     for image, file in zip(images, files):
         write_image(folder / file, image)
     size = {"width": 128, "height": 96}
-    pair = {"pair_id": "p_x00", "init_file": files[0], "file": files[1], **size,
-            **{f"init_{k}": labels[0][k] for k in ANGLES}, **{k: labels[1][k] for k in ANGLES}}
+    pair = {
+        "pair_id": "p_x00",
+        "init_file": files[0],
+        "file": files[1],
+        **size,
+        **{f"init_{k}": labels[0][k] for k in ANGLES},
+        **{k: labels[1][k] for k in ANGLES},
+    }
     tables.write_table(folder / "cross_view.parquet", [pair], tables.CROSS_VIEW)
-    members = [{"view_id": f"g_{m:02d}", "group_id": "g", "member": m, "file": files[2 + m],
-                **size, **{k: labels[2 + m][k] for k in ANGLES}} for m in range(3)]
+    members = [
+        {
+            "view_id": f"g_{m:02d}",
+            "group_id": "g",
+            "member": m,
+            "file": files[2 + m],
+            **size,
+            **{k: labels[2 + m][k] for k in ANGLES},
+        }
+        for m in range(3)
+    ]
     tables.write_table(folder / "photography.parquet", members[::-1], tables.PHOTOGRAPHY)
 
     def sheets():
         result = CliRunner().invoke(main, ["preview", str(out), "--out", str(tmp_path / "s.png")])
         assert result.exit_code == 0, result.output
         assert not (tmp_path / "s.png").exists()  # no single views: OUT/render/labels.parquet
-        return (preview.read_rgb(tmp_path / "s-cross_view.png"),
-                preview.read_rgb(tmp_path / "s-photography.png"))
+        return (
+            preview.read_rgb(tmp_path / "s-cross_view.png"),
+            preview.read_rgb(tmp_path / "s-photography.png"),
+        )
 
     pair_sheet, group_sheet = sheets()
     vocabulary = load_vocabulary("paper")
     expected = preview.pair_panel(
         preview.read_rgb(folder / files[0]),
         preview.drawn_camera(pair, Path(files[0]).stem, vocabulary, "init_"),
-        preview.read_rgb(folder / files[1]), preview.drawn_camera(pair, "p_x00", vocabulary))
+        preview.read_rgb(folder / files[1]),
+        preview.drawn_camera(pair, "p_x00", vocabulary),
+    )
     height, width = expected.shape[:2]
     np.testing.assert_array_equal(
-        pair_sheet[preview.GAP:preview.GAP + height, preview.GAP:preview.GAP + width], expected)
+        pair_sheet[preview.GAP : preview.GAP + height, preview.GAP : preview.GAP + width], expected
+    )
     assert group_sheet.shape[1] == 3 * preview.TILE_WIDTH + 4 * preview.GAP + 2 * preview.GAP
     assert colour_mask(group_sheet, preview.BEST_COLOUR, 5).sum() == 0
-    tables.write_table(aesthetic.labels_path(out), [{"group_id": "g", "status": "ok",
-                                                     "best_member": 1}], tables.AESTHETIC)
+    tables.write_table(
+        aesthetic.labels_path(out),
+        [{"group_id": "g", "status": "ok", "best_member": 1}],
+        tables.AESTHETIC,
+    )
     _, group_sheet = sheets()
     best = colour_mask(group_sheet, preview.BEST_COLOUR, 5)
-    second_tile = slice(2 * preview.GAP + preview.TILE_WIDTH + preview.GAP,
-                        2 * preview.GAP + 2 * preview.TILE_WIDTH + preview.GAP)
+    second_tile = slice(
+        2 * preview.GAP + preview.TILE_WIDTH + preview.GAP,
+        2 * preview.GAP + 2 * preview.TILE_WIDTH + preview.GAP,
+    )
     assert best.sum() > 1000 and best[:, second_tile].sum() == best.sum()

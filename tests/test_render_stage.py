@@ -5,17 +5,19 @@ import math
 import numpy as np
 import pytest
 
-from puffin4m import synth
-from puffin4m.camera import focal_from_vfov
-from puffin4m.config import PipelineConfig, RenderConfig, RunConfig
-from puffin4m.panorama_io import write_image
-from puffin4m.sampling import crop_count, sample_cameras
+from puffin4m.engine.config import PipelineConfig, RenderConfig, RunConfig
+from puffin4m.engine.tables import read_table
+from puffin4m.geometry.camera import focal_from_vfov
+from puffin4m.geometry.sampling import crop_count, sample_cameras
+from puffin4m.geometry.terms import photographic_terms
+from puffin4m.imaging import synth
+from puffin4m.imaging.panorama_io import write_image
 from puffin4m.stages import ingest, render
-from puffin4m.tables import read_table
-from puffin4m.terms import photographic_terms
 
-CONFIG = PipelineConfig(pipeline=RunConfig(chunk_digits=1),
-                        render=RenderConfig(width=64, height=48, min_views=12, max_views=12))
+CONFIG = PipelineConfig(
+    pipeline=RunConfig(chunk_digits=1),
+    render=RenderConfig(width=64, height=48, min_views=12, max_views=12),
+)
 
 
 def render_folder(folder, out, config=CONFIG):
@@ -54,8 +56,10 @@ def test_labels_follow_the_conventions(rendered):
 
 def test_views_with_missing_pixels_are_counted_not_written(rendered):
     out, summary = rendered
-    status = {r["path"].split("/")[-1]: r for r in
-              read_table(out / "render" / "status.parquet").to_pylist()}
+    status = {
+        r["path"].split("/")[-1]: r
+        for r in read_table(out / "render" / "status.parquet").to_pylist()
+    }
     holey = status["holey.png"]
     assert holey["views_invalid"] > 0 and holey["views"] + holey["views_invalid"] == 12
     assert status["room.jpg"]["views_invalid"] == 0 and status["room.jpg"]["views"] == 12
@@ -74,7 +78,9 @@ def test_each_panorama_is_decoded_once(tmp_path, monkeypatch):
     write_image(tmp_path / "a.jpg", synth.to_srgb8(synth.outdoor(256, 0)))
     calls = []
     original = render.read_panorama
-    monkeypatch.setattr(render, "read_panorama", lambda *a, **k: (calls.append(a[0]), original(*a, **k))[1])
+    monkeypatch.setattr(
+        render, "read_panorama", lambda *a, **k: (calls.append(a[0]), original(*a, **k))[1]
+    )
     render_folder(tmp_path, tmp_path / "out")
     assert len(calls) == 1
 
@@ -87,8 +93,9 @@ def test_cameras_depend_on_content_and_seed_only():
     assert a != sample_cameras(0, "00ff00ff00ff00fe", 4096, settings)
 
 
-@pytest.mark.parametrize("width, expected", [(512, 4), (2048, 10), (4096, 20), (8192, 40),
-                                             (16384, 40)])
+@pytest.mark.parametrize(
+    "width, expected", [(512, 4), (2048, 10), (4096, 20), (8192, 40), (16384, 40)]
+)
 def test_crop_count_grows_with_resolution(width, expected):
     assert crop_count(width, RenderConfig()) == expected
 
@@ -101,16 +108,18 @@ def test_rerun_skips_done_chunks(rendered):
 def test_tilted_panoramas_are_rendered_upright_through_their_alignment(tmp_path):
     """Labels are world-frame cameras: a tilted capture, aligned, gives the crops of the upright
     scene (one resampling of the captured file through R_align)."""
-    from puffin4m import camera as cam
-    from puffin4m.panorama_io import PanoramaLimits, read_panorama
-    from puffin4m.renderer import render_views
+    from puffin4m.geometry import camera as cam
+    from puffin4m.imaging.panorama_io import PanoramaLimits, read_panorama
+    from puffin4m.imaging.renderer import render_views
     from puffin4m.stages import align
 
     tilt = cam.camera_to_world(math.radians(12), math.radians(-9))
     write_image(tmp_path / "tilted.png", synth.to_srgb8(synth.room(1024, 5, tilt=tilt)))
     upright = synth.to_srgb8(synth.room(1024, 5))
-    config = PipelineConfig(pipeline=RunConfig(chunk_digits=1),
-                            render=RenderConfig(width=96, height=96, min_views=6, max_views=6))
+    config = PipelineConfig(
+        pipeline=RunConfig(chunk_digits=1),
+        render=RenderConfig(width=96, height=96, min_views=6, max_views=6),
+    )
     out = tmp_path / "out"
     ingest.run(tmp_path, out, config)
     assert align.run(out, config)["panoramas"] == {"ok": 1}

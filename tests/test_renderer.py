@@ -5,10 +5,10 @@ import cv2
 import numpy as np
 import pytest
 
-from puffin4m import renderer
-from puffin4m.camera import Camera, equirect_directions
-from puffin4m.perspective_fields import latitude_field
-from puffin4m.renderer import render_views
+from puffin4m.geometry.camera import Camera, equirect_directions
+from puffin4m.geometry.perspective_fields import latitude_field
+from puffin4m.imaging import renderer
+from puffin4m.imaging.renderer import render_views
 
 DEG = np.pi / 180.0
 
@@ -37,8 +37,9 @@ def test_rendered_directions_reproduce_the_label_latitude():
     image = equirect_directions(2048, 1024).astype(np.float32)
     worst = 0.0
     for camera, view in zip(cameras, render_views(image, cameras)):
-        expected = latitude_field(camera.roll, camera.pitch, camera.vfov, camera.width,
-                                  camera.height)
+        expected = latitude_field(
+            camera.roll, camera.pitch, camera.vfov, camera.width, camera.height
+        )
         worst = max(worst, np.abs(rendered_latitude(view) - expected).max())
     assert np.rad2deg(worst) < 0.01
 
@@ -100,8 +101,11 @@ def test_filter_is_anisotropic_towards_the_poles():
 def test_one_pyramid_per_panorama(monkeypatch):
     calls = []
     original = renderer.Pyramid.__init__
-    monkeypatch.setattr(renderer.Pyramid, "__init__",
-                        lambda self, *a, **k: (calls.append(1), original(self, *a, **k))[1])
+    monkeypatch.setattr(
+        renderer.Pyramid,
+        "__init__",
+        lambda self, *a, **k: (calls.append(1), original(self, *a, **k))[1],
+    )
     image = checkerboard(1024, 4)
     views = list(render_views(image, random_cameras(np.random.default_rng(2), 12, 64, 64)))
     assert len(views) == 12 and len(calls) == 1

@@ -15,13 +15,15 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from puffin4m import report, synth, tables
 from puffin4m.cli import main
-from puffin4m.config import load_config
-from puffin4m.panorama_io import write_image
+from puffin4m.engine import tables
+from puffin4m.engine.config import load_config
+from puffin4m.geometry.terms import load_vocabulary
+from puffin4m.imaging import synth
+from puffin4m.imaging.panorama_io import write_image
+from puffin4m.inspect import report
 from puffin4m.pipeline import run as run_pipeline
 from puffin4m.stages import align, caption, ingest, render
-from puffin4m.terms import load_vocabulary
 
 try:
     import websocket  # websocket-client, of the test extra
@@ -50,8 +52,7 @@ SCREENSHOT = Path("/tmp/puffin4m-report.png")
 
 def caption_row(view_id, pass_name, status, text=None, reason=None, raw=None):
     row = {name: None for name in tables.CAPTIONS.names}
-    row.update(view_id=view_id, status=status, text=text, reason=reason, raw_answer=raw,
-               attempts=1)
+    row.update(view_id=view_id, status=status, text=text, reason=reason, raw_answer=raw, attempts=1)
     row["pass"] = pass_name
     return row
 
@@ -69,19 +70,45 @@ def dataset(tmp_path_factory):
     (root / "config.toml").write_text(CONFIG)
     config = load_config(root / "config.toml")
     run_pipeline(panoramas, out, config)
-    views = tables.read_table(render.stage_dir(out) / "labels.parquet").column("view_id").to_pylist()
-    rows = [caption_row(v, "caption", "ok", text="A room with " + "grey walls " * (i + 1))
-            for i, v in enumerate(views)]
-    rows += [caption_row(views[0], "reasoning", "failed", reason=f"names the wrong roll term "
-                         f"'{term}' (expected 'near level shot')", raw=f"It is a {term}.")
-             for term in ("large clockwise Dutch angle", "small clockwise Dutch angle")]
+    views = (
+        tables.read_table(render.stage_dir(out) / "labels.parquet").column("view_id").to_pylist()
+    )
+    rows = [
+        caption_row(v, "caption", "ok", text="A room with " + "grey walls " * (i + 1))
+        for i, v in enumerate(views)
+    ]
+    rows += [
+        caption_row(
+            views[0],
+            "reasoning",
+            "failed",
+            reason=f"names the wrong roll term '{term}' (expected 'near level shot')",
+            raw=f"It is a {term}.",
+        )
+        for term in ("large clockwise Dutch angle", "small clockwise Dutch angle")
+    ]
     tables.write_table(caption.table_path(out), rows, tables.CAPTIONS)
     (upright, flat) = ingest.panoramas(out)
-    tables.write_table(align.table_path(out), [
-        {"pano_id": upright.pano_id, "path": upright.path, "status": "ok", "tilt": 0.05,
-         "confidence": 0.93},
-        {"pano_id": flat.pano_id, "path": flat.path, "status": "no_structure",
-         "reason": "too few lines", "confidence": 0.1}], tables.ALIGNMENTS)
+    tables.write_table(
+        align.table_path(out),
+        [
+            {
+                "pano_id": upright.pano_id,
+                "path": upright.path,
+                "status": "ok",
+                "tilt": 0.05,
+                "confidence": 0.93,
+            },
+            {
+                "pano_id": flat.pano_id,
+                "path": flat.path,
+                "status": "no_structure",
+                "reason": "too few lines",
+                "confidence": 0.1,
+            },
+        ],
+        tables.ALIGNMENTS,
+    )
     return out, config, views
 
 
@@ -95,8 +122,9 @@ def test_uniform_shares_follow_the_overlap_with_the_range():
     edges = np.array([-90.0, -45.0, -20.0, 0.0, 45.0, 90.0])
     shares = report.uniform_shares(edges[:-1], edges[1:], -45.0, 45.0)
     np.testing.assert_allclose(shares, [0.0, 25 / 90, 20 / 90, 45 / 90, 0.0])
-    np.testing.assert_array_equal(report.uniform_shares(edges[:-1], edges[1:], 10.0, 10.0),
-                                  [0, 0, 0, 1, 0])
+    np.testing.assert_array_equal(
+        report.uniform_shares(edges[:-1], edges[1:], 10.0, 10.0), [0, 0, 0, 1, 0]
+    )
 
 
 def test_expected_term_cells_of_the_puffin_ranges():
@@ -112,53 +140,85 @@ def test_expected_term_cells_of_the_puffin_ranges():
 
 def test_term_cell_counts_put_each_view_in_its_cell():
     vocabulary = load_vocabulary("paper")
-    label = {"roll_term": "small clockwise Dutch angle", "pitch_term": "large tilt-down",
-             "vfov_term": "wide-angle"}
+    label = {
+        "roll_term": "small clockwise Dutch angle",
+        "pitch_term": "large tilt-down",
+        "vfov_term": "wide-angle",
+    }
     counts = report.term_cell_counts([label, label, {**label, "vfov_term": "close-up"}], vocabulary)
     assert counts.sum() == 3
-    cell = (vocabulary.words("vfov").index("wide-angle"),
-            vocabulary.words("roll").index(label["roll_term"]),
-            vocabulary.words("pitch").index(label["pitch_term"]))
+    cell = (
+        vocabulary.words("vfov").index("wide-angle"),
+        vocabulary.words("roll").index(label["roll_term"]),
+        vocabulary.words("pitch").index(label["pitch_term"]),
+    )
     assert counts[cell] == 2
 
 
 def test_failures_are_grouped_by_reason_without_file_names():
-    status = [{"path": f"/data/p{i}.jpg", "status": "failed", "reason": f"/data/p{i}.jpg: not 2:1"}
-              for i in range(4)]
-    status += [{"path": "/data/hole.jpg", "status": "ok", "reason": None, "views_invalid": 2,
-                "sets_invalid": 1}]
+    status = [
+        {"path": f"/data/p{i}.jpg", "status": "failed", "reason": f"/data/p{i}.jpg: not 2:1"}
+        for i in range(4)
+    ]
+    status += [
+        {
+            "path": "/data/hole.jpg",
+            "status": "ok",
+            "reason": None,
+            "views_invalid": 2,
+            "sets_invalid": 1,
+        }
+    ]
     assert report.panorama_failures(status) == [
-        {"reason": "not 2:1", "count": 4,
-         "examples": ["/data/p0.jpg", "/data/p1.jpg", "/data/p2.jpg"][:report.EXAMPLES]},
-        {"reason": "view not written: too many missing pixels", "count": 2,
-         "examples": ["/data/hole.jpg", "/data/hole.jpg"]},
-        {"reason": "pair or group not written: too many missing pixels", "count": 1,
-         "examples": ["/data/hole.jpg"]}]
+        {
+            "reason": "not 2:1",
+            "count": 4,
+            "examples": ["/data/p0.jpg", "/data/p1.jpg", "/data/p2.jpg"][: report.EXAMPLES],
+        },
+        {
+            "reason": "view not written: too many missing pixels",
+            "count": 2,
+            "examples": ["/data/hole.jpg", "/data/hole.jpg"],
+        },
+        {
+            "reason": "pair or group not written: too many missing pixels",
+            "count": 1,
+            "examples": ["/data/hole.jpg"],
+        },
+    ]
 
 
 def test_report_data_of_a_run(dataset, gathered):
     _, _, views = dataset
     data = gathered
     stages = {row["stage"]: row for row in data["stages"]}
-    assert {"ingest", "render", "render outputs", "split", "shards", "caption", "align"} <= set(stages)
-    assert stages["render outputs"]["details"].startswith(f"views {len(views)}, views not written 0, "
-                                                          "pairs 4, groups 2")
+    assert {"ingest", "render", "render outputs", "split", "shards", "caption", "align"} <= set(
+        stages
+    )
+    assert stages["render outputs"]["details"].startswith(
+        f"views {len(views)}, views not written 0, pairs 4, groups 2"
+    )
     assert stages["caption"]["details"] == "ok 12, failed 2"  # pipeline.status, all passes
     (failure,) = data["failures"]
     assert failure["count"] == 1 and failure["examples"][0].endswith("notes.png")
     assert "notes.png" not in failure["reason"]
     (rejected,) = data["captions"]["failures"]  # two reasons that differ only in the terms quoted
-    assert rejected["count"] == 2 and rejected["reason"].startswith("reasoning: names the wrong roll term")
-    assert data["captions"]["statuses"] == [{"pass": "caption", "ok": 12, "failed": 0, "pending": 0},
-                                            {"pass": "reasoning", "ok": 0, "failed": 2, "pending": 0}]
+    assert rejected["count"] == 2 and rejected["reason"].startswith(
+        "reasoning: names the wrong roll term"
+    )
+    assert data["captions"]["statuses"] == [
+        {"pass": "caption", "ok": 12, "failed": 0, "pending": 0},
+        {"pass": "reasoning", "ok": 0, "failed": 2, "pending": 0},
+    ]
     assert [g["reason"] for g in data["alignment"]["failures"]] == ["no_structure: too few lines"]
     assert [sheet["name"] for sheet in data["sheets"]] == ["single", "cross_view", "photography"]
 
 
 def test_report_refuses_a_config_with_another_vocabulary(dataset):
     out, config, _ = dataset
-    other = dataclasses.replace(config, render=dataclasses.replace(config.render,
-                                                                   vocabulary="content"))
+    other = dataclasses.replace(
+        config, render=dataclasses.replace(config.render, vocabulary="content")
+    )
     with pytest.raises(ValueError, match="vocabulary"):
         report.gather(out, other)
 
@@ -197,16 +257,31 @@ class Chromium:
 
     def __init__(self, executable: str, profile: Path):
         self.process = subprocess.Popen(
-            [executable, "--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic",
-             "--no-first-run", "--disable-background-networking", "--disable-component-update",
-             "--disable-sync", "--disable-extensions", "--window-size=1280,900",
-             f"--user-data-dir={profile}", "--remote-debugging-port=0", "about:blank"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            [
+                executable,
+                "--headless=new",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--disable-quic",
+                "--no-first-run",
+                "--disable-background-networking",
+                "--disable-component-update",
+                "--disable-sync",
+                "--disable-extensions",
+                "--window-size=1280,900",
+                f"--user-data-dir={profile}",
+                "--remote-debugging-port=0",
+                "about:blank",
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         port = self._port(profile / "DevToolsActivePort")
         with urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=10) as answer:
             page = next(t for t in json.load(answer) if t["type"] == "page")
-        self.socket = websocket.create_connection(page["webSocketDebuggerUrl"], timeout=60,
-                                                  suppress_origin=True)
+        self.socket = websocket.create_connection(
+            page["webSocketDebuggerUrl"], timeout=60, suppress_origin=True
+        )
         self.events: list[dict] = []
         self.calls = 0
 
@@ -245,26 +320,45 @@ class Chromium:
         """Load a page offline; what it holds, the errors it logged and the URLs it requested."""
         for domain in ("Runtime", "Log", "Page", "Network"):
             self.call(f"{domain}.enable")
-        self.call("Network.emulateNetworkConditions", offline=True, latency=0,
-                  downloadThroughput=-1, uploadThroughput=-1)
+        self.call(
+            "Network.emulateNetworkConditions",
+            offline=True,
+            latency=0,
+            downloadThroughput=-1,
+            uploadThroughput=-1,
+        )
         self.events.clear()
         self.call("Page.navigate", url=url)
         self.wait_for("Page.loadEventFired")
-        state = self.call("Runtime.evaluate", expression=CHECKS, returnByValue=True)["result"]["value"]
+        state = self.call("Runtime.evaluate", expression=CHECKS, returnByValue=True)["result"][
+            "value"
+        ]
         self.call("Runtime.evaluate", expression="0")  # drains events logged during the checks
-        errors = [e["params"] for e in self.events
-                  if e.get("method") == "Runtime.exceptionThrown"
-                  or (e.get("method") == "Runtime.consoleAPICalled" and e["params"]["type"] in ("error", "assert"))
-                  or (e.get("method") == "Log.entryAdded" and e["params"]["entry"]["level"] == "error")]
-        requests = [e["params"]["request"]["url"] for e in self.events
-                    if e.get("method") == "Network.requestWillBeSent"]
+        errors = [
+            e["params"]
+            for e in self.events
+            if e.get("method") == "Runtime.exceptionThrown"
+            or (
+                e.get("method") == "Runtime.consoleAPICalled"
+                and e["params"]["type"] in ("error", "assert")
+            )
+            or (e.get("method") == "Log.entryAdded" and e["params"]["entry"]["level"] == "error")
+        ]
+        requests = [
+            e["params"]["request"]["url"]
+            for e in self.events
+            if e.get("method") == "Network.requestWillBeSent"
+        ]
         return {**state, "errors": errors, "requests": requests}
 
     def screenshot(self, path: Path) -> None:
         size = self.call("Page.getLayoutMetrics")["cssContentSize"]
-        shot = self.call("Page.captureScreenshot", format="png", captureBeyondViewport=True,
-                         clip={"x": 0, "y": 0, "width": size["width"], "height": size["height"],
-                               "scale": 1})
+        shot = self.call(
+            "Page.captureScreenshot",
+            format="png",
+            captureBeyondViewport=True,
+            clip={"x": 0, "y": 0, "width": size["width"], "height": size["height"], "scale": 1},
+        )
         path.write_bytes(base64.b64decode(shot["data"]))
 
 
@@ -283,8 +377,19 @@ def chromium(tmp_path):
 def test_report_loads_whole_offline_in_chromium(dataset, chromium, tmp_path):
     out, _, _ = dataset
     page = tmp_path / "report.html"
-    result = CliRunner().invoke(main, ["report", str(out), "--out", str(page), "--n", "12",
-                                       "--config", str(out.parent / "config.toml")])
+    result = CliRunner().invoke(
+        main,
+        [
+            "report",
+            str(out),
+            "--out",
+            str(page),
+            "--n",
+            "12",
+            "--config",
+            str(out.parent / "config.toml"),
+        ],
+    )
     assert result.exit_code == 0, result.output
     loaded = chromium.open(page.as_uri())
     chromium.screenshot(SCREENSHOT)
@@ -297,9 +402,11 @@ def test_report_loads_whole_offline_in_chromium(dataset, chromium, tmp_path):
 
 def test_chromium_check_sees_broken_pages(chromium, tmp_path):
     page = tmp_path / "broken.html"
-    page.write_text('<html><body><section id="a"></section><img src="missing.png" alt="m">'
-                    '<img src="https://example.invalid/x.png" alt="n">'
-                    '<script>console.error("boom")</script></body></html>')
+    page.write_text(
+        '<html><body><section id="a"></section><img src="missing.png" alt="m">'
+        '<img src="https://example.invalid/x.png" alt="n">'
+        '<script>console.error("boom")</script></body></html>'
+    )
     loaded = chromium.open(page.as_uri())
     assert loaded["sections"] == ["a"]
     assert [i["width"] for i in loaded["images"]] == [0, 0]

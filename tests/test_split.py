@@ -4,23 +4,29 @@ import cv2
 import numpy as np
 import pytest
 
-from puffin4m import split
-from puffin4m.config import PipelineConfig, SplitConfig
-from puffin4m.panorama_io import write_image
-from puffin4m.stages import ingest
+from puffin4m.engine.config import PipelineConfig, SplitConfig
+from puffin4m.imaging.panorama_io import write_image
+from puffin4m.stages import ingest, split
 from puffin4m.stages import split as split_stage
 
 
 def scene(seed: int, width: int = 256) -> np.ndarray:
     """A smooth random RGB panorama (coarse noise, upsampled)."""
     coarse = np.random.default_rng(seed).uniform(0, 255, (6, 12, 3)).astype(np.float32)
-    return cv2.resize(coarse, (width, width // 2), interpolation=cv2.INTER_CUBIC).clip(
-        0, 255).astype(np.uint8)
+    return (
+        cv2.resize(coarse, (width, width // 2), interpolation=cv2.INTER_CUBIC)
+        .clip(0, 255)
+        .astype(np.uint8)
+    )
 
 
 def bits_apart(a: np.ndarray, b: np.ndarray) -> int:
-    return int(split.hamming_distances(np.array([split.perceptual_hash(a)], np.uint64),
-                                       np.array([split.perceptual_hash(b)], np.uint64))[0, 0])
+    return int(
+        split.hamming_distances(
+            np.array([split.perceptual_hash(a)], np.uint64),
+            np.array([split.perceptual_hash(b)], np.uint64),
+        )[0, 0]
+    )
 
 
 def test_phash_sees_through_resizing_compression_and_exposure():
@@ -35,8 +41,9 @@ def test_phash_sees_through_resizing_compression_and_exposure():
 
 def test_hamming_distances():
     a = np.array([0, 0b1011, 2**64 - 1], np.uint64)
-    np.testing.assert_array_equal(split.hamming_distances(a, a),
-                                  [[0, 3, 64], [3, 0, 61], [64, 61, 0]])
+    np.testing.assert_array_equal(
+        split.hamming_distances(a, a), [[0, 3, 64], [3, 0, 61], [64, 61, 0]]
+    )
 
 
 def test_near_duplicate_pairs_across_row_blocks():
@@ -85,8 +92,8 @@ def test_near_duplicates_share_the_side_of_their_smallest_id():
         hashes[k + 2] = hashes[k + 1] ^ 0b1100  # 4 bits from k: joined through k + 1
     sides = split.assign_split(pano_ids, hashes, seed=0, heldout_fraction=0.5, max_bits=2)
     for k in range(0, 600, 3):
-        group = min(pano_ids[k:k + 3])
-        assert sides[k:k + 3] == [(group, side_of(group, 0, 0.5))] * 3
+        group = min(pano_ids[k : k + 3])
+        assert sides[k : k + 3] == [(group, side_of(group, 0, 0.5))] * 3
     assert {side for _, side in sides} == {split.HELDOUT, split.TRAIN}
 
 
@@ -129,8 +136,11 @@ def test_split_stage_rerun_reuses_hashes_and_is_identical(ingested, monkeypatch)
     out, config = ingested
     split_stage.run(out, config)
     first = split_stage.table_path(out).read_bytes()
-    monkeypatch.setattr(split_stage, "read_panorama",
-                        lambda *args: pytest.fail("a known panorama was decoded again"))
+    monkeypatch.setattr(
+        split_stage,
+        "read_panorama",
+        lambda *args: pytest.fail("a known panorama was decoded again"),
+    )
     split_stage.run(out, config)
     assert split_stage.table_path(out).read_bytes() == first
 

@@ -1,10 +1,11 @@
-"""Tests of the synthetic panoramas: formats, determinism, conventions (via puffin4m.camera) and
+"""Tests of the synthetic panoramas: formats, determinism, conventions (via puffin4m.geometry.camera) and
 the structure the renderer and gravity-alignment tests rely on."""
 
 import numpy as np
 import pytest
 
-from puffin4m import camera, synth
+from puffin4m.geometry import camera
+from puffin4m.imaging import synth
 
 W, H = 512, 256
 

@@ -1,11 +1,12 @@
-"""Every stage of the pipeline, in order (DESIGN.md section 5).
+"""Every stage of the pipeline, in order (docs/architecture.md).
 
 Each stage module has `STAGE` (its folder name under OUT) and `run(...)`: a function from the
 previous stage's output to its own, called alike by the CLI, the Makefile and the executors.
-Stages whose issue has not landed are absent, not faked.
 """
 
-from . import aesthetic, align, caption, ingest, perspective_field, render, split
+from puffin4m.stages import aesthetic, align, caption, ingest, perspective_field, render, split
 
-STAGES = {module.STAGE: module for module in (ingest, align, split, render,
-                                              perspective_field, caption, aesthetic)}
+STAGES = {
+    module.STAGE: module
+    for module in (ingest, align, split, render, perspective_field, caption, aesthetic)
+}

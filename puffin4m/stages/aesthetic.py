@@ -1,5 +1,5 @@
 """Stage `aesthetic`: every view of every photography group scored on the four criteria, one
-vote per group, and the photographic-guidance label (the rules: puffin4m.aesthetics).
+vote per group, and the photographic-guidance label (the rules: puffin4m.stages.aesthetic).
 
 Layout of OUT/aesthetic/:
   cache.jsonl     the model's settled answers, keyed by the hash of each request (vlm.cache): a
@@ -12,34 +12,318 @@ Scores come from a vision-language model, online or through batch files (export,
 by the caption stage's request machinery and client settings ([caption] concurrency, retries);
 or, without a model, from the offline scorer, whose name is in every score and label it makes.
 Each run rewrites both tables whole (atomically), from the cache or from the pixels.
+
+Aesthetic scores of photography groups: the answers parsed, the vote, the guidance label,
+and an offline scorer for runs without a model.
+
+Every view of a group (the initial view, member 0, and its neighbours) is scored from 1 to 10 on
+each of the four criteria of Puffin-4M, each asked with its own template
+(`prompts/aesthetic_<criterion>.j2`).
+
+Voting rule (`vote`), over one group's score table:
+
+1. A group with any score still pending (a batch not imported yet) is pending: no label yet.
+2. A criterion votes only when every view of the group has its score. A failed answer says
+   nothing about its view, and voting among the others could elect a view only because the
+   better one's answer failed; so a criterion with a missing score abstains, with the reason.
+3. A group where fewer than `min_criteria` criteria vote (default 3 of 4) fails, with the reason.
+4. Each voting criterion gives one vote to the view it scores highest. Ties go to the most
+   preferred view: the initial view first (no camera change), then the neighbours by increasing
+   camera change hypot(pitch_offset, yaw_offset), then by member index.
+5. The view with the most votes is the best; ties go to the highest sum of its scores over the
+   voting criteria, then to the most preferred view (as in 4).
+
+The label is the turn from the initial view to the best one: pitch_offset = best pitch - initial
+pitch, yaw_offset = the signed yaw turn in [-pi, pi] (radians; both 0, and `initial_is_best`,
+when the initial view wins), with the photographic-guidance prompt and answer
+(`training_texts.photography_texts`).
+
+Offline scorer (`OFFLINE_SCORER`, named in every score and label it makes): image statistics,
+not a judgement of beauty. Each criterion is one deterministic statistic of the crop (a grey
+copy area-resized to 128 x 128, its Sobel edge energy) or of its camera, mapped linearly from
+the range [low, high] in `OFFLINE_RANGES` to the integers 1..10 (clipped). The ranges span
+about the 5th to 95th percentiles of crops of real panoramas, so the scores use the whole scale:
+
+- viewpoint creativity: tonal richness, the Shannon entropy of the 64-bin grey histogram over its
+  maximum (6 bits); a view filled by a blank wall or sky scores low;
+- subject emphasis: how much edge energy lies under a centred Gaussian (sigma 0.2 of the frame),
+  relative to an even spread (1 = even, > 1 = detail gathers in the centre);
+- compositional balance: 1 - the mean of the left-right and top-bottom imbalance of edge energy
+  (|A - B| / (A + B)); visual weight evenly spread scores high;
+- spatial harmonisation: levelness of the camera, 1 - (|roll| + |pitch|) / 45 degrees: verticals
+  stay parallel and the horizon level when the camera is level.
 """
 
 from __future__ import annotations
 
 import asyncio
 import functools
+import math
 from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
+import numpy as np
 import pyarrow.compute as pc
 
-from .. import aesthetics, tables
-from ..aesthetics import CRITERIA, OFFLINE_SCORER
-from ..config import PipelineConfig
-from ..executor import Executor
-from ..terms import load_vocabulary
-from ..vlm.cache import ResponseCache
-from ..vlm.client import ChatClient, RetryPolicy
-from ..vlm.passes import PASSES, Result, Skipped
-from . import caption, render
+from puffin4m.engine import tables
+from puffin4m.engine.config import PipelineConfig
+from puffin4m.engine.executor import Executor
+from puffin4m.geometry.terms import load_vocabulary
+from puffin4m.stages import caption, render
+from puffin4m.text import formats
+from puffin4m.text.passes import CRITERIA, HIGHEST, LOWEST, PASSES, Result, Skipped
+from puffin4m.text.tasks import photography_texts
+from puffin4m.vlm.cache import ResponseCache
+from puffin4m.vlm.client import ChatClient, RetryPolicy
+
+DEFAULT_MIN_CRITERIA = 3
+BEST_VIEW_COLUMNS = (
+    "best_member",
+    "best_view_id",
+    "best_file",
+    "initial_is_best",
+    "pitch_offset",
+    "yaw_offset",
+    "answer",
+    "prompt",
+    "template",
+    "template_hash",
+)  # null unless ok
+
+
+def preference_order(members: Iterable[Mapping]) -> tuple[int, ...]:
+    """Member indices from the most to the least preferred when scores tie: the initial view,
+    then the neighbours by increasing camera change, then by index."""
+    return tuple(
+        row["member"]
+        for row in sorted(
+            members,
+            key=lambda row: (
+                row["member"] != 0,
+                math.hypot(row["pitch_offset"], row["yaw_offset"]),
+                row["member"],
+            ),
+        )
+    )
+
+
+@dataclass(frozen=True)
+class Vote:
+    """A group's vote: `best_member` when `status` is ok, else the reason (failed or pending).
+    `votes` and `score_sums` are by member; `abstentions` say why a criterion did not vote."""
+
+    status: str
+    reason: str | None
+    best_member: int | None
+    votes: dict[int, int]
+    score_sums: dict[int, int]
+    voters: tuple[str, ...]
+    abstentions: tuple[str, ...]
+
+
+def vote(
+    scores: Iterable[Mapping], preference: Sequence[int], min_criteria: int = DEFAULT_MIN_CRITERIA
+) -> Vote:
+    """The best view of one group by the voting rule of the module docstring. `scores`: rows
+    with criterion, member, status (ok, failed or pending) and score; a (criterion, member)
+    without a row is a missing score. `preference`: every member, most preferred first."""
+    table = {(row["criterion"], row["member"]): row for row in scores}
+    pending = sum(row["status"] == "pending" for row in table.values())
+    if pending:
+        return Vote("pending", f"{pending} scores not answered yet", None, {}, {}, (), ())
+    voters, abstentions = [], []
+    for criterion in CRITERIA:
+        missing = [
+            m for m in sorted(preference) if table.get((criterion, m), {}).get("status") != "ok"
+        ]
+        if missing:
+            abstentions.append(f"{criterion}: no score for members {missing}")
+        else:
+            voters.append(criterion)
+    votes = dict.fromkeys(preference, 0)
+    sums = {m: sum(table[c, m]["score"] for c in voters) for m in preference}
+    for criterion in voters:
+        top = max(table[criterion, m]["score"] for m in preference)
+        votes[next(m for m in preference if table[criterion, m]["score"] == top)] += 1
+    if len(voters) < min_criteria:
+        return Vote(
+            "failed",
+            f"only {len(voters)} of {len(CRITERIA)} criteria scored every view "
+            f"(at least {min_criteria} must): " + "; ".join(abstentions),
+            None,
+            votes,
+            sums,
+            tuple(voters),
+            tuple(abstentions),
+        )
+    rank = {m: position for position, m in enumerate(preference)}
+    best = min(preference, key=lambda m: (-votes[m], -sums[m], rank[m]))
+    return Vote("ok", None, best, votes, sums, tuple(voters), tuple(abstentions))
+
+
+def group_label(
+    members: Sequence[Mapping],
+    scores: Iterable[Mapping],
+    scorer: str,
+    min_criteria: int = DEFAULT_MIN_CRITERIA,
+    prompts: str | Path | None = None,
+) -> dict:
+    """The label of one group (a row of tables.AESTHETIC) from its photography rows (member 0
+    is the initial view) and its score rows."""
+    by_member = {row["member"]: row for row in members}
+    initial = by_member[0]
+    result = vote(scores, preference_order(members), min_criteria)
+    order = sorted(by_member)
+    label = {
+        "group_id": initial["group_id"],
+        "pano_id": initial["pano_id"],
+        "status": result.status,
+        "reason": result.reason,
+        "scorer": scorer,
+        "file": initial["file"],
+        **{k: initial[k] for k in ("roll", "pitch", "yaw", "vfov", "width", "height")},
+        "votes": [result.votes[m] for m in order] if result.votes else None,
+        "score_sums": [result.score_sums[m] for m in order] if result.votes else None,
+        "voting_criteria": list(result.voters),
+        "abstentions": list(result.abstentions),
+        **dict.fromkeys(BEST_VIEW_COLUMNS),
+    }
+    if result.status != "ok":
+        return label
+    best = by_member[result.best_member]
+    guidance = photography_texts(initial, best, prompts)["photographic_guidance"]
+    label.update(
+        best_member=result.best_member,
+        best_view_id=best["view_id"],
+        best_file=best["file"],
+        initial_is_best=result.best_member == 0,
+        pitch_offset=best["pitch"] - initial["pitch"],
+        yaw_offset=formats.yaw_offset(initial["yaw"], best["yaw"]),
+        answer=guidance.answer,
+        prompt=guidance.prompt,
+        template=guidance.template,
+        template_hash=guidance.template_hash,
+    )
+    return label
+
+
+def group_labels(
+    views: Iterable[Mapping],
+    scores: Iterable[Mapping],
+    scorer: str,
+    min_criteria: int = DEFAULT_MIN_CRITERIA,
+    prompts: str | Path | None = None,
+) -> list[dict]:
+    """The label of every group of the photography rows `views`, in group order, from the
+    score rows of all groups."""
+    members, by_group = _by_group(views), _by_group(scores)
+    return [
+        group_label(members[group], by_group.get(group, []), scorer, min_criteria, prompts)
+        for group in sorted(members)
+    ]
+
+
+def _by_group(rows: Iterable[Mapping]) -> dict[str, list[Mapping]]:
+    grouped: dict[str, list[Mapping]] = {}
+    for row in rows:
+        grouped.setdefault(row["group_id"], []).append(row)
+    return grouped
+
+
+# ---- the offline scorer --------------------------------------------------------------------
+
+OFFLINE_SCORER = "offline:image-statistics-v1"
+ANALYSIS_SIZE = 128
+GREY_BINS = 64
+CENTRE_SIGMA = 0.2  # of the frame size
+OFFLINE_RANGES = {  # statistic at score 1 and at score 10 (about the 5th and 95th percentiles)
+    "viewpoint_creativity": (0.4, 0.9),
+    "subject_emphasis": (0.6, 1.5),
+    "compositional_balance": (0.4, 1.0),
+    "spatial_harmonisation": (0.0, 1.0),
+}
+
+
+def _tonal_entropy(grey: np.ndarray) -> float:
+    counts, _ = np.histogram(grey, bins=GREY_BINS, range=(0.0, 1.0))
+    p = counts[counts > 0] / counts.sum()
+    return float(-(p * np.log2(p)).sum() / math.log2(GREY_BINS))
+
+
+def _centre_emphasis(energy: np.ndarray) -> float:
+    rows, cols = ((np.arange(n) + 0.5) / n - 0.5 for n in energy.shape)
+    weight = np.exp(-(rows[:, None] ** 2 + cols[None, :] ** 2) / (2 * CENTRE_SIGMA**2))
+    total = energy.sum()
+    return float((energy * weight).sum() / total / weight.mean()) if total > 0 else 0.0
+
+
+def _mirror_balance(energy: np.ndarray) -> float:
+    total = energy.sum()
+    if total <= 0:
+        return 0.0
+    half = ANALYSIS_SIZE // 2
+    left_right = abs(energy[:, :half].sum() - energy[:, half:].sum())
+    top_bottom = abs(energy[:half].sum() - energy[half:].sum())
+    return float(1.0 - (left_right + top_bottom) / (2.0 * total))
+
+
+def _levelness(camera: Mapping) -> float:
+    return 1.0 - (abs(camera["roll"]) + abs(camera["pitch"])) / (math.pi / 4)
+
+
+def offline_statistics(rgb: np.ndarray, camera: Mapping) -> dict[str, float]:
+    """The statistic of each criterion for one crop (RGB, uint8) and its camera (roll, pitch)."""
+    grey = cv2.cvtColor(np.ascontiguousarray(rgb[..., :3]), cv2.COLOR_RGB2GRAY)
+    grey = (
+        cv2.resize(grey, (ANALYSIS_SIZE, ANALYSIS_SIZE), interpolation=cv2.INTER_AREA).astype(
+            np.float32
+        )
+        / 255.0
+    )
+    energy = np.hypot(
+        cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3)
+    )
+    return {
+        "viewpoint_creativity": _tonal_entropy(grey),
+        "subject_emphasis": _centre_emphasis(energy),
+        "compositional_balance": _mirror_balance(energy),
+        "spatial_harmonisation": _levelness(camera),
+    }
+
+
+def offline_score(criterion: str, statistic: float) -> int:
+    """A statistic mapped linearly from its OFFLINE_RANGES onto 1..10, clipped, rounded half up."""
+    low, high = OFFLINE_RANGES[criterion]
+    share = min(max((statistic - low) / (high - low), 0.0), 1.0)
+    return LOWEST + int(share * (HIGHEST - LOWEST) + 0.5)
+
 
 STAGE = "aesthetic"
 OFFLINE_BATCH = 512  # views per offline work item (a few seconds of work)
-GUIDANCE_COLUMNS = ("group_id", "pano_id", "file", "best_file", "roll", "pitch", "yaw", "vfov",
-                    "width", "height", "pitch_offset", "yaw_offset", "best_member",
-                    "initial_is_best", "scorer", "answer", "prompt", "template", "template_hash")
+GUIDANCE_COLUMNS = (
+    "group_id",
+    "pano_id",
+    "file",
+    "best_file",
+    "roll",
+    "pitch",
+    "yaw",
+    "vfov",
+    "width",
+    "height",
+    "pitch_offset",
+    "yaw_offset",
+    "best_member",
+    "initial_is_best",
+    "scorer",
+    "answer",
+    "prompt",
+    "template",
+    "template_hash",
+)
 
 
 def stage_dir(out: str | Path) -> Path:
@@ -83,8 +367,15 @@ def guidance_rows(out: str | Path) -> list[dict]:
 
 def _score_row(view: Mapping, criterion: str, scorer: str, **facts) -> dict:
     row = dict.fromkeys(tables.AESTHETIC_SCORES.names)
-    row.update(view_id=view["view_id"], group_id=view["group_id"], member=view["member"],
-               criterion=criterion, scorer=scorer, attempts=0, **facts)
+    row.update(
+        view_id=view["view_id"],
+        group_id=view["group_id"],
+        member=view["member"],
+        criterion=criterion,
+        scorer=scorer,
+        attempts=0,
+        **facts,
+    )
     return row
 
 
@@ -92,12 +383,30 @@ def offline_view_scores(view: Mapping, render_folder: Path) -> list[dict]:
     """The score rows of one view by the offline scorer (failed when its crop is unreadable)."""
     image = cv2.imread(str(render_folder / view["file"]), cv2.IMREAD_COLOR)
     if image is None:
-        return [_score_row(view, c, OFFLINE_SCORER, status="failed", via="offline",
-                           reason=f"cannot read the crop {view['file']}") for c in CRITERIA]
-    statistics = aesthetics.offline_statistics(cv2.cvtColor(image, cv2.COLOR_BGR2RGB), view)
-    return [_score_row(view, c, OFFLINE_SCORER, status="ok", via="offline",
-                       score=aesthetics.offline_score(c, statistics[c]), statistic=statistics[c])
-            for c in CRITERIA]
+        return [
+            _score_row(
+                view,
+                c,
+                OFFLINE_SCORER,
+                status="failed",
+                via="offline",
+                reason=f"cannot read the crop {view['file']}",
+            )
+            for c in CRITERIA
+        ]
+    statistics = offline_statistics(cv2.cvtColor(image, cv2.COLOR_BGR2RGB), view)
+    return [
+        _score_row(
+            view,
+            c,
+            OFFLINE_SCORER,
+            status="ok",
+            via="offline",
+            score=offline_score(c, statistics[c]),
+            statistic=statistics[c],
+        )
+        for c in CRITERIA
+    ]
 
 
 def _offline_batch(views: Sequence[Mapping], render_folder: Path) -> list[dict]:
@@ -106,93 +415,146 @@ def _offline_batch(views: Sequence[Mapping], render_folder: Path) -> list[dict]:
 
 def offline_scores(views: list[dict], render_folder: Path, executor: Executor) -> list[dict]:
     """Every view's score rows by the offline scorer, batches of views spread over the executor."""
-    batches = [views[i:i + OFFLINE_BATCH] for i in range(0, len(views), OFFLINE_BATCH)]
+    batches = [views[i : i + OFFLINE_BATCH] for i in range(0, len(views), OFFLINE_BATCH)]
     work = functools.partial(_offline_batch, render_folder=render_folder)
-    return [row for rows in executor.map(work, batches, desc="aesthetic", unit="batch")
-            for row in rows]
+    return [
+        row for rows in executor.map(work, batches, desc="aesthetic", unit="batch") for row in rows
+    ]
 
 
 def _model_row(view: Mapping, criterion: str, model: str, item: Result | Skipped) -> dict:
     """The score row of one view and criterion from where its request ended."""
-    row = _score_row(view, criterion, model, status=item.status, reason=item.reason,
-                     template=PASSES[criterion].template)
+    row = _score_row(
+        view,
+        criterion,
+        model,
+        status=item.status,
+        reason=item.reason,
+        template=PASSES[criterion].template,
+    )
     if isinstance(item, Result):
         row.update(request_key=item.key, template_hash=item.template_hash, attempts=item.attempts)
         if item.record is not None:
             record = item.record
-            row.update(reason=record["reason"], raw_answer=record["raw"],
-                       served_model=record["served_model"], via=record["via"],
-                       score=int(record["text"]) if record["status"] == "ok" else None)
+            row.update(
+                reason=record["reason"],
+                raw_answer=record["raw"],
+                served_model=record["served_model"],
+                via=record["via"],
+                score=int(record["text"]) if record["status"] == "ok" else None,
+            )
     return row
 
 
-def model_scores(out: str | Path, views: list[dict], config: PipelineConfig, model: str, *,
-                 endpoint: str | None, api_key: str | None, export_batch: Path | None,
-                 import_batch: Path | None, retry_failed: bool,
-                 prompts: Path | None) -> tuple[list[dict], dict]:
+def model_scores(
+    out: str | Path,
+    views: list[dict],
+    config: PipelineConfig,
+    model: str,
+    *,
+    endpoint: str | None,
+    api_key: str | None,
+    export_batch: Path | None,
+    import_batch: Path | None,
+    retry_failed: bool,
+    prompts: Path | None,
+) -> tuple[list[dict], dict]:
     """Every view's score rows asked of `model` through one source of answers (an endpoint, a
     batch file to export requests to, or one to import results from), and statistics."""
-    requests = caption.ViewRequests(render.stage_dir(out), config.aesthetic,
-                                    dict.fromkeys(CRITERIA, model),
-                                    load_vocabulary(config.render.vocabulary), prompts)
+    requests = caption.ViewRequests(
+        render.stage_dir(out),
+        config.aesthetic,
+        dict.fromkeys(CRITERIA, model),
+        load_vocabulary(config.render.vocabulary),
+        prompts,
+    )
     stats: dict = {}
     with ResponseCache(cache_path(out)) as cache:
         if endpoint is not None:
             settings = config.caption
-            policy = RetryPolicy(settings.max_attempts, settings.timeout_s, settings.backoff_s,
-                                 settings.max_backoff_s)
+            policy = RetryPolicy(
+                settings.max_attempts,
+                settings.timeout_s,
+                settings.backoff_s,
+                settings.max_backoff_s,
+            )
             client = ChatClient(endpoint, api_key, policy, settings.concurrency)
-            results = asyncio.run(caption.answer_online(requests, views, CRITERIA, cache,
-                                                         client, retry_failed))
+            results = asyncio.run(
+                caption.answer_online(requests, views, CRITERIA, cache, client, retry_failed)
+            )
             stats["requests_sent"] = client.requests_sent
         elif export_batch is not None:
-            results, stats["exported"] = caption.export_requests(export_batch, requests, views,
-                                                         CRITERIA, cache, retry_failed)
+            results, stats["exported"] = caption.export_requests(
+                export_batch, requests, views, CRITERIA, cache, retry_failed
+            )
         else:
-            results, stats["import"] = caption.import_results(import_batch, requests, views, CRITERIA,
-                                                       cache)
+            results, stats["import"] = caption.import_results(
+                import_batch, requests, views, CRITERIA, cache
+            )
         if cache.torn_lines:
             stats["cache_torn_lines"] = cache.torn_lines
-    rows = [_model_row(view, criterion, model, item)
-            for criterion in CRITERIA for view, item in zip(views, results[criterion])]
+    rows = [
+        _model_row(view, criterion, model, item)
+        for criterion in CRITERIA
+        for view, item in zip(views, results[criterion])
+    ]
     return rows, stats
 
 
 def _summary(scores: list[dict], labels: list[dict]) -> dict:
     failed = Counter(row["reason"] for row in scores if row["status"] == "failed")
-    return {"groups": dict(Counter(label["status"] for label in labels)),
-            "initial_is_best": sum(bool(label.get("initial_is_best")) for label in labels),
-            "scores": dict(Counter(row["status"] for row in scores)),
-            "failure_reasons": dict(failed.most_common(5))}
+    return {
+        "groups": dict(Counter(label["status"] for label in labels)),
+        "initial_is_best": sum(bool(label.get("initial_is_best")) for label in labels),
+        "scores": dict(Counter(row["status"] for row in scores)),
+        "failure_reasons": dict(failed.most_common(5)),
+    }
 
 
-def run(out: str | Path, config: PipelineConfig, executor: Executor = Executor(), *,
-        endpoint: str | None = None, model: str | None = None, api_key: str | None = None,
-        export_batch: str | Path | None = None, import_batch: str | Path | None = None,
-        retry_failed: bool = False, prompts: str | Path | None = None) -> dict:
+def run(
+    out: str | Path,
+    config: PipelineConfig,
+    executor: Executor = Executor(),
+    *,
+    endpoint: str | None = None,
+    model: str | None = None,
+    api_key: str | None = None,
+    export_batch: str | Path | None = None,
+    import_batch: str | Path | None = None,
+    retry_failed: bool = False,
+    prompts: str | Path | None = None,
+) -> dict:
     """Score every photography view and label every group. Scores come from `model` through one
     of an endpoint, a batch file to export or one to import; with none of them, from the
     offline scorer. Returns the scorer and counts of groups and scores by status."""
     sources = [s for s in (endpoint, export_batch, import_batch) if s is not None]
     if len(sources) > 1:
-        raise ValueError("give at most one of an endpoint, a batch file to export, or one to "
-                         "import (none: the offline scorer)")
+        raise ValueError(
+            "give at most one of an endpoint, a batch file to export, or one to "
+            "import (none: the offline scorer)"
+        )
     if sources and not model:
         raise ValueError("name the model that scores the views (--model)")
     views = photography_views(out)
     if sources:
         scorer = model
         scores, stats = model_scores(
-            out, views, config, model, endpoint=endpoint, api_key=api_key,
+            out,
+            views,
+            config,
+            model,
+            endpoint=endpoint,
+            api_key=api_key,
             export_batch=Path(export_batch) if export_batch else None,
             import_batch=Path(import_batch) if import_batch else None,
-            retry_failed=retry_failed, prompts=Path(prompts) if prompts else None)
+            retry_failed=retry_failed,
+            prompts=Path(prompts) if prompts else None,
+        )
     else:
         scorer, stats = OFFLINE_SCORER, {}
         scores = offline_scores(views, render.stage_dir(out), executor)
     scores.sort(key=lambda row: (row["view_id"], row["criterion"]))
-    labels = aesthetics.group_labels(views, scores, scorer, config.aesthetic.min_criteria,
-                                     prompts)
+    labels = group_labels(views, scores, scorer, config.aesthetic.min_criteria, prompts)
     tables.write_table(scores_path(out), scores, tables.AESTHETIC_SCORES)
     tables.write_table(labels_path(out), labels, tables.AESTHETIC)
     return {"scorer": scorer, **stats, **_summary(scores, labels)}

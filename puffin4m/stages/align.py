@@ -1,4 +1,4 @@
-"""Stage `align`: the gravity of every panorama (puffin4m.align), and the R_align render uses.
+"""Stage `align`: the gravity of every panorama (puffin4m.imaging.alignment), and the R_align render uses.
 
 Layout of OUT/align/:
   chunks/<chunk>/alignments.parquet        one row per panorama of the chunk (chunks as in
@@ -18,13 +18,20 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import align, chunks, tables
-from ..camera import direction_to_equirect, equirect_to_direction
-from ..config import PipelineConfig
-from ..executor import Executor
-from ..panorama_io import Panorama, PanoramaError, mask_path_for, read_panorama, write_image
-from ..renderer import bilinear_equirect
-from . import ingest
+from puffin4m.engine import chunks, tables
+from puffin4m.engine.config import PipelineConfig
+from puffin4m.engine.executor import Executor
+from puffin4m.geometry.camera import direction_to_equirect, equirect_to_direction
+from puffin4m.imaging import alignment
+from puffin4m.imaging.panorama_io import (
+    Panorama,
+    PanoramaError,
+    mask_path_for,
+    read_panorama,
+    write_image,
+)
+from puffin4m.imaging.renderer import bilinear_equirect
+from puffin4m.stages import ingest
 
 STAGE = "align"
 BLOCK_ROWS = 256  # rows of an upright panorama resampled at once: bounds temporary memory
@@ -55,26 +62,43 @@ def upright_panorama(image: np.ndarray, rotation: np.ndarray) -> np.ndarray:
         world = equirect_to_direction(*np.broadcast_arrays(columns, rows), width, height)
         u, v = direction_to_equirect(world @ rotation, width, height)  # rows of R^T @ d
         block = bilinear_equirect(image, u.astype(np.float32), v.astype(np.float32))
-        out[start:start + len(rows)] = block.reshape(out[start:start + len(rows)].shape)
+        out[start : start + len(rows)] = block.reshape(out[start : start + len(rows)].shape)
     return out
 
 
 def _row(pano_id: str, path: str, status: str, reason: str | None = None, **facts) -> dict:
     row = {name: None for name in tables.ALIGNMENTS.names}
-    row.update(pano_id=pano_id, path=path, status=status, reason=reason, confidence=0.0,
-               lines=0, vertical_lines=0, method=align.METHOD, method_version=align.VERSION)
+    row.update(
+        pano_id=pano_id,
+        path=path,
+        status=status,
+        reason=reason,
+        confidence=0.0,
+        lines=0,
+        vertical_lines=0,
+        method=alignment.METHOD,
+        method_version=alignment.VERSION,
+    )
     row.update(facts)
     return row
 
 
-def gravity_row(pano_id: str, path: str, gravity: align.Gravity) -> dict:
+def gravity_row(pano_id: str, path: str, gravity: alignment.Gravity) -> dict:
     """A row of the alignments table from an estimate."""
     found = gravity.rotation is not None
-    return _row(pano_id, path, gravity.status, gravity.reason,
-                rotation=gravity.rotation.ravel().tolist() if found else None,
-                up=gravity.up.tolist() if found else None, tilt=gravity.tilt,
-                confidence=gravity.confidence, uncertainty=gravity.uncertainty,
-                lines=gravity.lines, vertical_lines=gravity.vertical_lines)
+    return _row(
+        pano_id,
+        path,
+        gravity.status,
+        gravity.reason,
+        rotation=gravity.rotation.ravel().tolist() if found else None,
+        up=gravity.up.tolist() if found else None,
+        tilt=gravity.tilt,
+        confidence=gravity.confidence,
+        uncertainty=gravity.uncertainty,
+        lines=gravity.lines,
+        vertical_lines=gravity.vertical_lines,
+    )
 
 
 def measure(pano_id: str, path: str, config: PipelineConfig) -> tuple[Panorama | None, dict]:
@@ -83,7 +107,7 @@ def measure(pano_id: str, path: str, config: PipelineConfig) -> tuple[Panorama |
         pano = read_panorama(path, config.limits, config.tonemap)
     except PanoramaError as error:
         return None, _row(pano_id, path, "failed", str(error))
-    return pano, gravity_row(pano_id, path, align.estimate_gravity(pano.rgb, config.align))
+    return pano, gravity_row(pano_id, path, alignment.estimate_gravity(pano.rgb, config.align))
 
 
 def policy_rotation(row: dict, policy: str) -> np.ndarray | None:
@@ -94,8 +118,9 @@ def policy_rotation(row: dict, policy: str) -> np.ndarray | None:
     return np.eye(3) if policy == "keep" else None
 
 
-def write_upright(pano: Panorama, rotation: np.ndarray, folder: Path, pano_id: str,
-                  quality: int) -> str:
+def write_upright(
+    pano: Panorama, rotation: np.ndarray, folder: Path, pano_id: str, quality: int
+) -> str:
     """Write the upright panorama (and its mask) into folder/aligned; its path relative to the
     folder."""
     path = folder / "aligned" / f"{pano_id}.jpg"
@@ -107,18 +132,20 @@ def write_upright(pano: Panorama, rotation: np.ndarray, folder: Path, pano_id: s
     return f"aligned/{path.name}"
 
 
-def align_chunk(chunk: chunks.Chunk, out: Path, config: PipelineConfig,
-                write_aligned: bool) -> None:
+def align_chunk(
+    chunk: chunks.Chunk, out: Path, config: PipelineConfig, write_aligned: bool
+) -> None:
     """Estimate every panorama of a chunk (and write its upright copy) into its own folder."""
+
     def fill(folder: Path) -> None:
         rows = []
         for item in chunk.items:
             pano, row = measure(item.pano_id, item.path, config)
             rotation = policy_rotation(row, config.align.policy) if pano is not None else None
             if write_aligned and rotation is not None:
-                row["aligned_file"] = (f"chunks/{chunk.chunk_id}/"
-                                       + write_upright(pano, rotation, folder, item.pano_id,
-                                                       config.render.jpeg_quality))
+                row["aligned_file"] = f"chunks/{chunk.chunk_id}/" + write_upright(
+                    pano, rotation, folder, item.pano_id, config.render.jpeg_quality
+                )
             rows.append(row)
         tables.write_table(folder / "alignments.parquet", rows, tables.ALIGNMENTS)
 
@@ -130,16 +157,26 @@ def plan(out: str | Path, config: PipelineConfig) -> list[chunks.Chunk]:
     return chunks.plan(ingest.panoramas(out), config.pipeline.chunk_digits)
 
 
-def run(out: str | Path, config: PipelineConfig, executor: Executor = Executor(),
-        shard: tuple[int, int] | None = None, write_aligned: bool = False) -> dict:
+def run(
+    out: str | Path,
+    config: PipelineConfig,
+    executor: Executor = Executor(),
+    shard: tuple[int, int] | None = None,
+    write_aligned: bool = False,
+) -> dict:
     """Align every chunk not done yet (of this --shard only, if given); merge without --shard.
     With write_aligned, chunks done without upright copies are done again."""
     planned = plan(out, config)
-    work = functools.partial(align_chunk, out=Path(out), config=config,
-                             write_aligned=write_aligned)
+    work = functools.partial(align_chunk, out=Path(out), config=config, write_aligned=write_aligned)
     lacks_copies = lambda folder: write_aligned and not (folder / "aligned").is_dir()
-    ran = chunks.run_chunks(chunks_dir(out), chunks.select_shard(planned, shard), work, executor,
-                            "align", redo=lacks_copies)
+    ran = chunks.run_chunks(
+        chunks_dir(out),
+        chunks.select_shard(planned, shard),
+        work,
+        executor,
+        "align",
+        redo=lacks_copies,
+    )
     summary = {"chunks": len(planned), "chunks_run": ran}
     if shard is None:
         summary.update(merge(out, planned))
@@ -148,19 +185,23 @@ def run(out: str | Path, config: PipelineConfig, executor: Executor = Executor()
 
 def merge(out: str | Path, planned: list[chunks.Chunk]) -> dict:
     """alignments.parquet from the planned chunks, plus ingest's rejections as failed rows."""
-    rejected = [_row(item.pano_id, item.path, "failed", reason)
-                for item, reason in ingest.failures(out)]
-    table = chunks.merged_table(chunks_dir(out), planned, "alignments.parquet", tables.ALIGNMENTS,
-                                ["pano_id"], rejected)
+    rejected = [
+        _row(item.pano_id, item.path, "failed", reason) for item, reason in ingest.failures(out)
+    ]
+    table = chunks.merged_table(
+        chunks_dir(out), planned, "alignments.parquet", tables.ALIGNMENTS, ["pano_id"], rejected
+    )
     tables.write_arrow(table_path(out), table)
     statuses = table["status"].to_pylist()
-    return {"panoramas": {s: statuses.count(s) for s in sorted(set(statuses))},
-            "aligned_files": table.num_rows - table["aligned_file"].null_count}
+    return {
+        "panoramas": {s: statuses.count(s) for s in sorted(set(statuses))},
+        "aligned_files": table.num_rows - table["aligned_file"].null_count,
+    }
 
 
 def rotations(out: str | Path, policy: str) -> dict[str, np.ndarray]:
     """The R_align (3, 3) to render each panorama of OUT/align/alignments.parquet with,
-    d_pano = R_align^T @ R @ d_c (DESIGN.md section 2), by pano_id.
+    d_pano = R_align^T @ R @ d_c (docs/conventions.md), by pano_id.
 
     An "ok" panorama maps to its own R_align. One that is no_structure or failed maps to the
     identity under policy "keep" (rendered as captured) and is absent under policy "skip" (not

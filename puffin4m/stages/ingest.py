@@ -20,10 +20,16 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from .. import tables
-from ..config import PipelineConfig
-from ..executor import Executor
-from ..panorama_io import PanoramaError, PanoramaLimits, file_sha256, find_panoramas, probe
+from puffin4m.engine import tables
+from puffin4m.engine.config import PipelineConfig
+from puffin4m.engine.executor import Executor
+from puffin4m.imaging.panorama_io import (
+    PanoramaError,
+    PanoramaLimits,
+    file_sha256,
+    find_panoramas,
+    probe,
+)
 
 STAGE = "ingest"
 PANO_ID_HEX = 16  # panorama ids are the first 64 bits of the file's SHA-256
@@ -48,8 +54,13 @@ def table_path(out: str | Path) -> Path:
 def describe(path: Path, limits: PanoramaLimits) -> dict:
     """Hash and header facts of one file; a failed row (with the reason) if it is unusable."""
     stat = path.stat()
-    row = {"path": str(path), "bytes": stat.st_size, "mtime_ns": stat.st_mtime_ns,
-           "status": "ok", "reason": None}
+    row = {
+        "path": str(path),
+        "bytes": stat.st_size,
+        "mtime_ns": stat.st_mtime_ns,
+        "status": "ok",
+        "reason": None,
+    }
     try:
         row["sha256"] = file_sha256(path)
     except OSError as error:
@@ -59,9 +70,16 @@ def describe(path: Path, limits: PanoramaLimits) -> dict:
         info = probe(path, limits)
     except PanoramaError as error:
         return {**row, "status": "failed", "reason": str(error)}
-    return {**row, "format": info.format, "width": info.width, "height": info.height,
-            "channels": info.channels, "bit_depth": info.bit_depth, "is_float": info.is_float,
-            "has_alpha": info.has_alpha}
+    return {
+        **row,
+        "format": info.format,
+        "width": info.width,
+        "height": info.height,
+        "channels": info.channels,
+        "bit_depth": info.bit_depth,
+        "is_float": info.is_float,
+        "has_alpha": info.has_alpha,
+    }
 
 
 def _read_metadata(path: str | Path | None) -> dict[str, dict[str, str]]:
@@ -91,9 +109,15 @@ def _previous_rows(out: Path) -> dict[tuple, dict]:
     return {(r["path"], r["bytes"], r["mtime_ns"]): r for r in rows}
 
 
-def run(pano_dir: str | Path, out: str | Path, config: PipelineConfig,
-        executor: Executor = Executor(), source: str | None = None, license: str | None = None,
-        meta: str | Path | None = None) -> dict:
+def run(
+    pano_dir: str | Path,
+    out: str | Path,
+    config: PipelineConfig,
+    executor: Executor = Executor(),
+    source: str | None = None,
+    license: str | None = None,
+    meta: str | Path | None = None,
+) -> dict:
     """Write OUT/ingest/panoramas.parquet for every panorama file under pano_dir."""
     pano_dir, out = Path(pano_dir), Path(out)
     metadata = _read_metadata(meta)
@@ -104,8 +128,11 @@ def run(pano_dir: str | Path, out: str | Path, config: PipelineConfig,
         stat = path.stat()
         cached = previous.get((str(path), stat.st_size, stat.st_mtime_ns))
         (known if cached else todo).append(cached or path)
-    described = known + list(executor.map(functools.partial(describe, limits=config.limits),
-                                          todo, desc="ingest", unit="file"))
+    described = known + list(
+        executor.map(
+            functools.partial(describe, limits=config.limits), todo, desc="ingest", unit="file"
+        )
+    )
     rows = _collapse_duplicates(described)
     extra_columns = sorted({k for m in metadata.values() for k in m})
     for row in rows:
@@ -145,5 +172,7 @@ def panoramas(out: str | Path) -> list[PanoramaFile]:
 def failures(out: str | Path) -> list[tuple[PanoramaFile, str]]:
     """The panoramas ingest rejected, with the reason."""
     table = tables.read_table(table_path(out)).filter(pc.field("status") != "ok")
-    return [(PanoramaFile(r["pano_id"], r["path"]), r["reason"])
-            for r in table.select(["pano_id", "path", "reason"]).to_pylist()]
+    return [
+        (PanoramaFile(r["pano_id"], r["path"]), r["reason"])
+        for r in table.select(["pano_id", "path", "reason"]).to_pylist()
+    ]

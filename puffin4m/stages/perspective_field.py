@@ -1,8 +1,8 @@
 """Stage `perspective-field`: the camera map of every rendered view, from its labels alone.
 
-Maps are a pure function of the labels (DESIGN.md section 2), so this stage is optional: the
+Maps are a pure function of the labels (docs/conventions.md), so this stage is optional: the
 shards carry the labels, and training code can compute maps on the fly
-(`puffin4m.dataset.camera_map_from_sample`). Layout of OUT/perspective_field/:
+(`puffin4m.outputs.reader.camera_map_from_sample`). Layout of OUT/perspective_field/:
 chunks/<chunk>/<view_id>.npy, (3, h, w), float16 unless float32 is asked for; chunks as in
 `render`, each redone when its render chunk's labels change.
 """
@@ -14,11 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import chunks, tables
-from ..config import PipelineConfig
-from ..executor import Executor
-from ..perspective_fields import camera_map
-from . import render
+from puffin4m.engine import chunks, tables
+from puffin4m.engine.config import PipelineConfig
+from puffin4m.engine.executor import Executor
+from puffin4m.geometry.perspective_fields import camera_map
+from puffin4m.stages import render
 
 STAGE = "perspective_field"
 
@@ -33,28 +33,41 @@ def map_chunk(chunk: chunks.Chunk, out: Path, dtype: str) -> None:
 
     def fill(folder: Path) -> None:
         for row in labels.select(columns).to_pylist():
-            cmap = camera_map(row["roll"], row["pitch"], row["vfov"], row["width"], row["height"],
-                              dtype=np.dtype(dtype))
+            cmap = camera_map(
+                row["roll"],
+                row["pitch"],
+                row["vfov"],
+                row["width"],
+                row["height"],
+                dtype=np.dtype(dtype),
+            )
             np.save(folder / f"{row['view_id']}.npy", cmap)
 
     chunks.write_chunk(chunks_dir(out), chunk, fill)
 
 
-def plan(out: str | Path, config: PipelineConfig,
-         shard: tuple[int, int] | None = None) -> list[chunks.Chunk]:
+def plan(
+    out: str | Path, config: PipelineConfig, shard: tuple[int, int] | None = None
+) -> list[chunks.Chunk]:
     """One chunk per render chunk of this shard, fingerprinted by that chunk's labels."""
     planned = []
     for chunk in chunks.select_shard(render.plan(out, config), shard):
         labels = render.chunks_dir(out) / chunk.chunk_id / "labels.parquet"
         if not labels.is_file():
             raise RuntimeError(f"render chunk {chunk.chunk_id} is not done: run render first")
-        planned.append(chunks.Chunk(chunk.chunk_id, chunk.pano_ids, (),
-                                    chunks.fingerprint_files([labels])))
+        planned.append(
+            chunks.Chunk(chunk.chunk_id, chunk.pano_ids, (), chunks.fingerprint_files([labels]))
+        )
     return planned
 
 
-def run(out: str | Path, config: PipelineConfig, executor: Executor = Executor(),
-        shard: tuple[int, int] | None = None, dtype: str = "float16") -> dict:
+def run(
+    out: str | Path,
+    config: PipelineConfig,
+    executor: Executor = Executor(),
+    shard: tuple[int, int] | None = None,
+    dtype: str = "float16",
+) -> dict:
     """Maps for every rendered view whose chunk is not mapped yet."""
     planned = plan(out, config, shard)
     work = functools.partial(map_chunk, out=Path(out), dtype=dtype)

@@ -21,15 +21,16 @@ from pathlib import Path
 import numpy as np
 import pyarrow.compute as pc
 
-from .. import chunks, tables, texts
-from ..camera import Camera
-from ..config import PipelineConfig
-from ..executor import Executor
-from ..panorama_io import Panorama, PanoramaError, encode_jpeg, read_panorama
-from ..renderer import render_views
-from ..sampling import sample_cameras, sample_cross_view, sample_photography
-from ..terms import load_vocabulary
-from . import align, ingest
+from puffin4m.engine import chunks, tables
+from puffin4m.engine.config import PipelineConfig
+from puffin4m.engine.executor import Executor
+from puffin4m.geometry.camera import Camera
+from puffin4m.geometry.sampling import sample_cameras, sample_cross_view, sample_photography
+from puffin4m.geometry.terms import load_vocabulary
+from puffin4m.imaging.panorama_io import Panorama, PanoramaError, encode_jpeg, read_panorama
+from puffin4m.imaging.renderer import render_views
+from puffin4m.stages import align, ingest
+from puffin4m.text import formats
 
 STAGE = "render"
 
@@ -54,19 +55,35 @@ def invalid_fraction(view: np.ndarray) -> float:
     return float(np.mean(view[..., 3] < 128)) if view.shape[2] == 4 else 0.0
 
 
-def label_row(camera: Camera, pano_id: str, index: int, pano_width: int, pano_height: int,
-              vocabulary: str, invalid_fraction: float, chunk_id: str) -> dict:
+def label_row(
+    camera: Camera,
+    pano_id: str,
+    index: int,
+    pano_width: int,
+    pano_height: int,
+    vocabulary: str,
+    invalid_fraction: float,
+    chunk_id: str,
+) -> dict:
     """One row of the labels table."""
     vid = view_id(pano_id, index)
     return {
-        "view_id": vid, "pano_id": pano_id, "view_index": index,
+        "view_id": vid,
+        "pano_id": pano_id,
+        "view_index": index,
         "file": f"chunks/{chunk_id}/views/{vid}.jpg",
-        "roll": camera.roll, "pitch": camera.pitch, "yaw": camera.yaw, "vfov": camera.vfov,
-        "width": camera.width, "height": camera.height, "focal": camera.focal,
+        "roll": camera.roll,
+        "pitch": camera.pitch,
+        "yaw": camera.yaw,
+        "vfov": camera.vfov,
+        "width": camera.width,
+        "height": camera.height,
+        "focal": camera.focal,
         **_term_columns(load_vocabulary(vocabulary), camera),
         "upsampling_factor": camera.upsampling_factor(pano_height),
         "invalid_fraction": invalid_fraction,
-        "pano_width": pano_width, "pano_height": pano_height,
+        "pano_width": pano_width,
+        "pano_height": pano_height,
     }
 
 
@@ -76,8 +93,17 @@ def camera_from_label(row: dict) -> Camera:
 
 def _status(pano_id: str, path: str, status: str, reason: str | None = None, **facts) -> dict:
     row = {name: None for name in tables.RENDER_STATUS.names}
-    row.update(pano_id=pano_id, path=path, status=status, reason=reason, views=0, views_invalid=0,
-               pairs=0, groups=0, sets_invalid=0)
+    row.update(
+        pano_id=pano_id,
+        path=path,
+        status=status,
+        reason=reason,
+        views=0,
+        views_invalid=0,
+        pairs=0,
+        groups=0,
+        sets_invalid=0,
+    )
     row.update(facts)
     return row
 
@@ -92,8 +118,9 @@ class PanoramaViews:
     photography: list[dict] = field(default_factory=list)
 
 
-def render_panorama(item: RenderItem, folder: Path, chunk_id: str,
-                    config: PipelineConfig) -> PanoramaViews:
+def render_panorama(
+    item: RenderItem, folder: Path, chunk_id: str, config: PipelineConfig
+) -> PanoramaViews:
     """Render every view of one panorama (single views, cross-view pairs, photography groups)
     from one decode and one pyramid into folder/views, through its R_align when it has one."""
     if item.skip:
@@ -109,33 +136,52 @@ def render_panorama(item: RenderItem, folder: Path, chunk_id: str,
     cameras = single + pair + [camera for group in groups for camera in group]
     rotation = None if item.rotation is None else np.reshape(item.rotation, (3, 3))
     views = iter(render_views(panorama_image(pano), cameras, rotation))
-    writer = functools.partial(_write_view, folder=folder, chunk_id=chunk_id,
-                               settings=settings)
+    writer = functools.partial(_write_view, folder=folder, chunk_id=chunk_id, settings=settings)
     complete = lambda vs: all(invalid_fraction(v) <= settings.max_invalid_fraction for v in vs)
     labels = []
     for index, (camera, view) in enumerate(zip(single, views)):
         invalid = invalid_fraction(view)
         if invalid <= settings.max_invalid_fraction:
-            row = label_row(camera, item.pano_id, index, info.width, info.height,
-                            settings.vocabulary, invalid, chunk_id)
+            row = label_row(
+                camera,
+                item.pano_id,
+                index,
+                info.width,
+                info.height,
+                settings.vocabulary,
+                invalid,
+                chunk_id,
+            )
             writer(row["view_id"], view)
             labels.append(row)
     pair_views = [next(views) for _ in pair]
     group_views = [[next(views) for _ in group] for group in groups]
-    pairs = (cross_view_rows(item.pano_id, pair, pair_views, writer, settings)
-             if pair and complete(pair_views) else [])
-    members = [row for g, (group, views_g) in enumerate(zip(groups, group_views))
-               if complete(views_g)
-               for row in photography_rows(item.pano_id, g, group, views_g, writer, settings)]
+    pairs = (
+        cross_view_rows(item.pano_id, pair, pair_views, writer, settings)
+        if pair and complete(pair_views)
+        else []
+    )
+    members = [
+        row
+        for g, (group, views_g) in enumerate(zip(groups, group_views))
+        if complete(views_g)
+        for row in photography_rows(item.pano_id, g, group, views_g, writer, settings)
+    ]
     incomplete = (bool(pair) and not pairs) + sum(not complete(v) for v in group_views)
-    status = _status(item.pano_id, item.path, "ok", views=len(labels),
-                     views_invalid=len(single) - len(labels), pairs=len(pairs),
-                     groups=len({r["group_id"] for r in members}), sets_invalid=incomplete)
+    status = _status(
+        item.pano_id,
+        item.path,
+        "ok",
+        views=len(labels),
+        views_invalid=len(single) - len(labels),
+        pairs=len(pairs),
+        groups=len({r["group_id"] for r in members}),
+        sets_invalid=incomplete,
+    )
     return PanoramaViews(status, labels, pairs, members)
 
 
-def _write_view(key: str, view: np.ndarray, folder: Path, chunk_id: str,
-                settings) -> str:
+def _write_view(key: str, view: np.ndarray, folder: Path, chunk_id: str, settings) -> str:
     """Encode a view as JPEG under folder/views; its path relative to the render folder."""
     crop = encode_jpeg(np.ascontiguousarray(view[..., :3]), settings.jpeg_quality)
     (folder / "views" / f"{key}.jpg").write_bytes(crop)
@@ -144,12 +190,17 @@ def _write_view(key: str, view: np.ndarray, folder: Path, chunk_id: str,
 
 def _term_columns(vocabulary, camera: Camera) -> dict:
     terms = vocabulary.terms(camera.roll, camera.pitch, camera.vfov)
-    return {"roll_term": terms["roll"], "pitch_term": terms["pitch"], "vfov_term": terms["vfov"],
-            "vocabulary": vocabulary.name}
+    return {
+        "roll_term": terms["roll"],
+        "pitch_term": terms["pitch"],
+        "vfov_term": terms["vfov"],
+        "vocabulary": vocabulary.name,
+    }
 
 
-def cross_view_rows(pano_id: str, cameras: list[Camera], views: list[np.ndarray], writer,
-                    settings) -> list[dict]:
+def cross_view_rows(
+    pano_id: str, cameras: list[Camera], views: list[np.ndarray], writer, settings
+) -> list[dict]:
     """One row per target: the initial view (written once) and the target, yaw deviation."""
     initial, targets = cameras[0], cameras[1:]
     init_file = writer(f"{pano_id}_x_init", views[0])
@@ -157,56 +208,78 @@ def cross_view_rows(pano_id: str, cameras: list[Camera], views: list[np.ndarray]
     rows = []
     for index, (target, view) in enumerate(zip(targets, views[1:])):
         pair_id = f"{pano_id}_x{index:02d}"
-        rows.append({
-            "pair_id": pair_id, "pano_id": pano_id, "pair_index": index,
-            "init_file": init_file, "file": writer(pair_id, view),
-            **{f"init_{k}": getattr(initial, k) for k in ("roll", "pitch", "yaw", "vfov")},
-            **{k: getattr(target, k) for k in ("roll", "pitch", "yaw", "vfov")},
-            "width": target.width, "height": target.height, "focal": target.focal,
-            "yaw_deviation": texts.yaw_deviation(initial.yaw, target.yaw),
-            **_term_columns(vocabulary, target),
-        })
+        rows.append(
+            {
+                "pair_id": pair_id,
+                "pano_id": pano_id,
+                "pair_index": index,
+                "init_file": init_file,
+                "file": writer(pair_id, view),
+                **{f"init_{k}": getattr(initial, k) for k in ("roll", "pitch", "yaw", "vfov")},
+                **{k: getattr(target, k) for k in ("roll", "pitch", "yaw", "vfov")},
+                "width": target.width,
+                "height": target.height,
+                "focal": target.focal,
+                "yaw_deviation": formats.yaw_deviation(initial.yaw, target.yaw),
+                **_term_columns(vocabulary, target),
+            }
+        )
     return rows
 
 
-def photography_rows(pano_id: str, index: int, cameras: list[Camera], views: list[np.ndarray],
-                     writer, settings) -> list[dict]:
+def photography_rows(
+    pano_id: str, index: int, cameras: list[Camera], views: list[np.ndarray], writer, settings
+) -> list[dict]:
     """One row per member of an aesthetic group, with its offsets from the initial view."""
     group_id, initial = f"{pano_id}_g{index}", cameras[0]
     vocabulary = load_vocabulary(settings.vocabulary)
     rows = []
     for member, (camera, view) in enumerate(zip(cameras, views)):
         view_key = f"{group_id}_{member:02d}"
-        rows.append({
-            "view_id": view_key, "group_id": group_id, "pano_id": pano_id, "member": member,
-            "file": writer(view_key, view),
-            **{k: getattr(camera, k) for k in ("roll", "pitch", "yaw", "vfov")},
-            "width": camera.width, "height": camera.height,
-            "pitch_offset": camera.pitch - initial.pitch,
-            "yaw_offset": texts.yaw_offset(initial.yaw, camera.yaw),
-            **_term_columns(vocabulary, camera),
-        })
+        rows.append(
+            {
+                "view_id": view_key,
+                "group_id": group_id,
+                "pano_id": pano_id,
+                "member": member,
+                "file": writer(view_key, view),
+                **{k: getattr(camera, k) for k in ("roll", "pitch", "yaw", "vfov")},
+                "width": camera.width,
+                "height": camera.height,
+                "pitch_offset": camera.pitch - initial.pitch,
+                "yaw_offset": formats.yaw_offset(initial.yaw, camera.yaw),
+                **_term_columns(vocabulary, camera),
+            }
+        )
     return rows
 
 
 def render_chunk(chunk: chunks.Chunk, out: Path, config: PipelineConfig) -> None:
     """Render a chunk of panoramas into its own folder, which appears whole."""
+
     def fill(folder: Path) -> None:
         (folder / "views").mkdir()
         results = [render_panorama(item, folder, chunk.chunk_id, config) for item in chunk.items]
         for name, schema in OUTPUT_TABLES.items():
             rows = [row for result in results for row in getattr(result, name)]
             tables.write_table(folder / f"{name}.parquet", rows, schema)
-        tables.write_table(folder / "status.parquet", [r.status for r in results],
-                           tables.RENDER_STATUS)
+        tables.write_table(
+            folder / "status.parquet", [r.status for r in results], tables.RENDER_STATUS
+        )
 
     chunks.write_chunk(chunks_dir(out), chunk, fill)
 
 
-OUTPUT_TABLES = {"labels": tables.LABELS, "cross_view": tables.CROSS_VIEW,
-                 "photography": tables.PHOTOGRAPHY}
-SORT_KEYS = {"labels": ["pano_id", "view_index"], "cross_view": ["pair_id"],
-             "photography": ["view_id"]}
+OUTPUT_TABLES = {
+    "labels": tables.LABELS,
+    "cross_view": tables.CROSS_VIEW,
+    "photography": tables.PHOTOGRAPHY,
+}
+SORT_KEYS = {
+    "labels": ["pano_id", "view_index"],
+    "cross_view": ["pair_id"],
+    "photography": ["view_id"],
+}
 
 
 def chunks_dir(out: str | Path) -> Path:
@@ -229,15 +302,20 @@ def plan(out: str | Path, config: PipelineConfig) -> list[chunks.Chunk]:
     return chunks.plan(ingest.panoramas(out), config.pipeline.chunk_digits)
 
 
-def aligned_plan(out: str | Path, config: PipelineConfig,
-                 shard: tuple[int, int] | None = None) -> list[chunks.Chunk]:
+def aligned_plan(
+    out: str | Path, config: PipelineConfig, shard: tuple[int, int] | None = None
+) -> list[chunks.Chunk]:
     """The chunks of this shard with each panorama's R_align, once the align stage has run
     (else as captured); a chunk is fingerprinted by its alignments, so it is redone when they
     change."""
     planned = chunks.select_shard(plan(out, config), shard)
     if not align.chunks_dir(out).is_dir():
-        return [chunks.Chunk(c.chunk_id, c.pano_ids, tuple(RenderItem(i.pano_id, i.path)
-                                                           for i in c.items)) for c in planned]
+        return [
+            chunks.Chunk(
+                c.chunk_id, c.pano_ids, tuple(RenderItem(i.pano_id, i.path) for i in c.items)
+            )
+            for c in planned
+        ]
     result = []
     for chunk in planned:
         table = align.chunks_dir(out) / chunk.chunk_id / "alignments.parquet"
@@ -247,13 +325,27 @@ def aligned_plan(out: str | Path, config: PipelineConfig,
         items = []
         for item in chunk.items:
             rotation = align.policy_rotation(rows[item.pano_id], config.align.policy)
-            skip = None if rotation is not None else (
-                f"{item.path}: not rendered, alignment {rows[item.pano_id]['status']} "
-                f"(policy skip): {rows[item.pano_id]['reason']}")
-            items.append(RenderItem(item.pano_id, item.path,
-                                    None if rotation is None else tuple(rotation.ravel()), skip))
-        result.append(chunks.Chunk(chunk.chunk_id, chunk.pano_ids, tuple(items),
-                                   chunks.fingerprint_files([table])))
+            skip = (
+                None
+                if rotation is not None
+                else (
+                    f"{item.path}: not rendered, alignment {rows[item.pano_id]['status']} "
+                    f"(policy skip): {rows[item.pano_id]['reason']}"
+                )
+            )
+            items.append(
+                RenderItem(
+                    item.pano_id,
+                    item.path,
+                    None if rotation is None else tuple(rotation.ravel()),
+                    skip,
+                )
+            )
+        result.append(
+            chunks.Chunk(
+                chunk.chunk_id, chunk.pano_ids, tuple(items), chunks.fingerprint_files([table])
+            )
+        )
     return result
 
 
@@ -262,13 +354,24 @@ def has_failures(folder: Path) -> bool:
     return bool(pc.any(pc.not_equal(status["status"], "ok")).as_py())
 
 
-def run(out: str | Path, config: PipelineConfig, executor: Executor = Executor(),
-        shard: tuple[int, int] | None = None, retry_failed: bool = False) -> dict:
+def run(
+    out: str | Path,
+    config: PipelineConfig,
+    executor: Executor = Executor(),
+    shard: tuple[int, int] | None = None,
+    retry_failed: bool = False,
+) -> dict:
     """Render every chunk not done yet (of this --shard only, if given); merge without --shard."""
     planned = plan(out, config)
     work = functools.partial(render_chunk, out=Path(out), config=config)
-    ran = chunks.run_chunks(chunks_dir(out), aligned_plan(out, config, shard), work, executor,
-                            "render", redo=has_failures if retry_failed else lambda folder: False)
+    ran = chunks.run_chunks(
+        chunks_dir(out),
+        aligned_plan(out, config, shard),
+        work,
+        executor,
+        "render",
+        redo=has_failures if retry_failed else lambda folder: False,
+    )
     summary = {"chunks": len(planned), "chunks_run": ran}
     if shard is None:
         summary.update(merge(out, planned))
@@ -283,25 +386,34 @@ def captionable_views(out: str | Path) -> list[dict]:
         raise FileNotFoundError(f"no {labels_path}: run `puffin4m render` first")
     pairs_path = stage_dir(out) / "cross_view.parquet"
     targets = tables.read_table(pairs_path).to_pylist() if pairs_path.is_file() else []
-    return (tables.read_table(labels_path).to_pylist()
-            + [{**row, "view_id": row["pair_id"]} for row in targets])
+    return tables.read_table(labels_path).to_pylist() + [
+        {**row, "view_id": row["pair_id"]} for row in targets
+    ]
 
 
 def merge(out: str | Path, planned: list[chunks.Chunk]) -> dict:
     """labels.parquet and status.parquet from the planned chunks, plus ingest's rejections."""
-    rejected = [_status(item.pano_id, item.path, "failed", reason)
-                for item, reason in ingest.failures(out)]
-    merged = {"status": chunks.merged_table(chunks_dir(out), planned, "status.parquet",
-                                            tables.RENDER_STATUS, ["path"], rejected)}
+    rejected = [
+        _status(item.pano_id, item.path, "failed", reason) for item, reason in ingest.failures(out)
+    ]
+    merged = {
+        "status": chunks.merged_table(
+            chunks_dir(out), planned, "status.parquet", tables.RENDER_STATUS, ["path"], rejected
+        )
+    }
     for name, schema in OUTPUT_TABLES.items():
-        merged[name] = chunks.merged_table(chunks_dir(out), planned, f"{name}.parquet", schema,
-                                           SORT_KEYS[name])
+        merged[name] = chunks.merged_table(
+            chunks_dir(out), planned, f"{name}.parquet", schema, SORT_KEYS[name]
+        )
     for name, table in merged.items():
         tables.write_arrow(stage_dir(out) / f"{name}.parquet", table)
     status = merged["status"]
     labels = merged["labels"]
     counts = status.group_by("status").aggregate([("pano_id", "count")]).to_pylist()
-    return {"panoramas": {c["status"]: c["pano_id_count"] for c in counts},
-            "views": labels.num_rows, "pairs": merged["cross_view"].num_rows,
-            "groups": len(set(merged["photography"]["group_id"].to_pylist())),
-            "views_invalid": int(pc.sum(status["views_invalid"]).as_py() or 0)}
+    return {
+        "panoramas": {c["status"]: c["pano_id_count"] for c in counts},
+        "views": labels.num_rows,
+        "pairs": merged["cross_view"].num_rows,
+        "groups": len(set(merged["photography"]["group_id"].to_pylist())),
+        "views_invalid": int(pc.sum(status["views_invalid"]).as_py() or 0),
+    }

@@ -1,4 +1,4 @@
-"""Stage `split`: the held-out split of the ingested panoramas (puffin4m.split).
+"""Stage `split`: the held-out split of the ingested panoramas.
 
 OUT/split/split.parquet has one row per usable panorama: pano_id, split (train or heldout),
 group (smallest id of its near duplicates) and phash. The shards stage trains only on
@@ -6,22 +6,118 @@ group (smallest id of its near duplicates) and phash. The shards stage trains on
 
 A panorama's hash is a function of its content, and its id is its content hash, so a re-run
 reuses the hashes already in the table and decodes only new panoramas (and failed ones).
+
+Which panoramas only the benchmarks may use:
+
+Decided by panorama, never by view, so no crop of a benchmark panorama reaches training:
+
+- Each panorama gets a score in [0, 1) from a seeded hash of its id; it is held out when the
+  score is below the held-out fraction. The score depends on nothing else, so adding panoramas
+  leaves the others where they were.
+- Near duplicates (the same place re-encoded, resized or re-exposed) share a side: panoramas
+  whose perceptual hashes differ in at most `max_bits` of 64 bits are joined, and each connected
+  group follows the score of its smallest id.
+
+The perceptual hash is the DCT pHash: the 8 x 8 lowest frequencies of the DCT of a 32 x 32 grey
+thumbnail, each bit saying whether a coefficient is above their median.
 """
 
 from __future__ import annotations
 
 import functools
+import hashlib
 from pathlib import Path
 
+import cv2
+import numpy as np
 import pyarrow.compute as pc
 
-from .. import split as split_rules
-from .. import tables
-from ..config import PipelineConfig
-from ..executor import Executor
-from ..panorama_io import PanoramaError, read_panorama
-from . import ingest
-from .ingest import PanoramaFile
+from puffin4m.engine import tables
+from puffin4m.engine.config import PipelineConfig
+from puffin4m.engine.executor import Executor
+from puffin4m.imaging.panorama_io import PanoramaError, read_panorama
+from puffin4m.stages import ingest
+from puffin4m.stages.ingest import PanoramaFile
+
+HASH_SIZE = 8  # 8 x 8 DCT coefficients: a 64-bit hash
+THUMBNAIL_SIZE = 32
+_ROW_BLOCK = 256  # rows compared at a time: 256 x 200K uint64 XORs are 400 MB
+HELDOUT, TRAIN = "heldout", "train"
+
+
+def perceptual_hash(rgb: np.ndarray) -> int:
+    """64-bit DCT pHash of an (H, W, 3) uint8 RGB image (most significant bit first)."""
+    grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    thumbnail = cv2.resize(grey, (THUMBNAIL_SIZE, THUMBNAIL_SIZE), interpolation=cv2.INTER_AREA)
+    low = cv2.dct(thumbnail)[:HASH_SIZE, :HASH_SIZE]
+    bits = (low > np.median(low)).ravel()
+    return int.from_bytes(np.packbits(bits).tobytes(), "big")
+
+
+def hamming_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(len(a), len(b)) number of differing bits between uint64 hashes."""
+    return np.bitwise_count(np.bitwise_xor(a[:, None], b[None, :]))
+
+
+def near_duplicate_pairs(hashes: np.ndarray, max_bits: int) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (i < j) of hashes at most max_bits apart. Every pair is compared, a block
+    of rows against the rows from there on (200K hashes: 2e10 pairs, 1-2 minutes, one core)."""
+    hashes = np.asarray(hashes, np.uint64)
+    first, second = [], []
+    for start in range(0, len(hashes), _ROW_BLOCK):
+        block = hashes[start : start + _ROW_BLOCK]
+        rows, cols = np.nonzero(hamming_distances(block, hashes[start:]) <= max_bits)
+        keep = rows < cols
+        first.append(rows[keep] + start)
+        second.append(cols[keep] + start)
+    if not first:
+        return np.zeros(0, int), np.zeros(0, int)
+    return np.concatenate(first), np.concatenate(second)
+
+
+def connected_components(count: int, first: np.ndarray, second: np.ndarray) -> np.ndarray:
+    """Per node, the smallest node index of its connected component (edges first[k]-second[k])."""
+    labels = np.arange(count)
+    while True:
+        low = np.minimum(labels[first], labels[second])
+        merged = labels.copy()
+        np.minimum.at(merged, first, low)
+        np.minimum.at(merged, second, low)
+        merged = merged[merged]  # pointer jumping: follow each label to its own label
+        if np.array_equal(merged, labels):
+            return labels
+        labels = merged
+
+
+def heldout_score(seed: int, pano_id: str) -> float:
+    """Uniform in [0, 1), a fixed function of the seed and the panorama id."""
+    digest = hashlib.sha256(f"puffin4m-split/{seed}/{pano_id}".encode()).digest()
+    return int.from_bytes(digest[:8], "big") / 2.0**64
+
+
+def assign_split(
+    pano_ids: list[str],
+    phashes: list[int | None],
+    seed: int,
+    heldout_fraction: float,
+    max_bits: int,
+) -> list[tuple[str, str]]:
+    """(group, split) per panorama: group is the smallest id among its near duplicates (a
+    panorama without a hash is its own group), split is that id's side."""
+    order = np.argsort(pano_ids, kind="stable")
+    ids = [pano_ids[i] for i in order]
+    hashed = np.array([phashes[i] is not None for i in order], bool)
+    positions = np.flatnonzero(hashed)
+    values = np.array([phashes[order[i]] for i in positions], np.uint64)
+    pair_first, pair_second = near_duplicate_pairs(values, max_bits)
+    labels = connected_components(len(ids), positions[pair_first], positions[pair_second])
+    result = [("", "")] * len(ids)
+    for rank, label in enumerate(labels):
+        group = ids[label]
+        side = HELDOUT if heldout_score(seed, group) < heldout_fraction else TRAIN
+        result[order[rank]] = (group, side)
+    return result
+
 
 STAGE = "split"
 
@@ -40,8 +136,7 @@ def hash_panorama(item: PanoramaFile, config: PipelineConfig) -> dict:
         pano = read_panorama(item.path, config.limits, config.tonemap)
     except PanoramaError as error:
         return {"pano_id": item.pano_id, "phash": None, "reason": str(error)}
-    return {"pano_id": item.pano_id, "phash": f"{split_rules.perceptual_hash(pano.rgb):016x}",
-            "reason": None}
+    return {"pano_id": item.pano_id, "phash": f"{perceptual_hash(pano.rgb):016x}", "reason": None}
 
 
 def _previous_hashes(out: Path) -> dict[str, dict]:
@@ -57,21 +152,30 @@ def run(out: str | Path, config: PipelineConfig, executor: Executor = Executor()
     previous = _previous_hashes(out)
     items = ingest.panoramas(out)
     todo = [item for item in items if item.pano_id not in previous]
-    hashed = {row["pano_id"]: row for row in executor.map(
-        functools.partial(hash_panorama, config=config), todo, desc="split", unit="pano")}
+    hashed = {
+        row["pano_id"]: row
+        for row in executor.map(
+            functools.partial(hash_panorama, config=config), todo, desc="split", unit="pano"
+        )
+    }
     rows = [previous.get(item.pano_id) or hashed[item.pano_id] for item in items]
-    sides = split_rules.assign_split(
+    sides = assign_split(
         [row["pano_id"] for row in rows],
         [None if row["phash"] is None else int(row["phash"], 16) for row in rows],
-        config.seed, config.split.heldout_fraction, config.split.near_duplicate_bits)
+        config.seed,
+        config.split.heldout_fraction,
+        config.split.near_duplicate_bits,
+    )
     for row, (group, side) in zip(rows, sides):
         row.update(group=group, split=side)
     tables.write_table(table_path(out), rows, tables.SPLIT)
     groups = [row["group"] for row in rows]
-    return {"panoramas": len(rows),
-            "heldout": sum(row["split"] == split_rules.HELDOUT for row in rows),
-            "near_duplicates": len(groups) - len(set(groups)),
-            "unhashed": sum(row["phash"] is None for row in rows)}
+    return {
+        "panoramas": len(rows),
+        "heldout": sum(row["split"] == HELDOUT for row in rows),
+        "near_duplicates": len(groups) - len(set(groups)),
+        "unhashed": sum(row["phash"] is None for row in rows),
+    }
 
 
 def _ids(out: str | Path, side: str) -> frozenset[str]:
@@ -84,10 +188,10 @@ def _ids(out: str | Path, side: str) -> frozenset[str]:
 
 def heldout_ids(out: str | Path) -> frozenset[str]:
     """Panoramas reserved for the benchmarks."""
-    return _ids(out, split_rules.HELDOUT)
+    return _ids(out, HELDOUT)
 
 
 def train_ids(out: str | Path) -> frozenset[str]:
     """Panoramas the training shards may use; one missing from the split table (ingested after
     the split ran) is in neither set, so it is never trained on by accident."""
-    return _ids(out, split_rules.TRAIN)
+    return _ids(out, TRAIN)

@@ -20,9 +20,9 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..atomic import atomic_path
-from .passes import Request, Verdict
-from .requests import CHAT_PATH
+from puffin4m.engine.atomic import atomic_path
+from puffin4m.text.passes import Request, Verdict
+from puffin4m.vlm.requests import CHAT_PATH
 
 KEY_CHARS = 24
 
@@ -42,8 +42,12 @@ def write_requests(path: str | Path, requests: Iterable[Request]) -> int:
     with atomic_path(path) as tmp, tmp.open("wb") as file:
         for request in requests:
             head = {"custom_id": custom_id(request), "method": "POST", "url": CHAT_PATH}
-            file.write(json.dumps(head, separators=(",", ":")).encode()[:-1]
-                       + b',"body":' + request.data + b"}\n")  # the body exactly as sent
+            file.write(
+                json.dumps(head, separators=(",", ":")).encode()[:-1]
+                + b',"body":'
+                + request.data
+                + b"}\n"
+            )  # the body exactly as sent
             count += 1
     return count
 
@@ -88,8 +92,9 @@ def read_results(path: str | Path, malformed: list[int]) -> Iterator[ResultLine]
                 malformed.append(number)
                 continue
             error = _line_error(line)
-            yield ResultLine(number, str(custom), None if error else line["response"]["body"],
-                             error)
+            yield ResultLine(
+                number, str(custom), None if error else line["response"]["body"], error
+            )
 
 
 def judge_line(line: ResultLine, request: Request) -> Verdict:

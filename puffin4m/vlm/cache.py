@@ -127,20 +127,30 @@ class ResponseCache:
     def close(self) -> None:
         os.close(self._fd)
 
-    def __enter__(self) -> "ResponseCache":
+    def __enter__(self) -> ResponseCache:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
 
 
-def settled_record(request, status: str, attempts: int, reason: str | None, verdict,
-                   via: str) -> dict:
+def settled_record(
+    request, status: str, attempts: int, reason: str | None, verdict, via: str
+) -> dict:
     """The cache record of a settled request (`request`: a passes.Request, `verdict`: the last
     answer judged or None); `via` says whether it came online or from a batch file."""
-    return {"key": request.key, "pass": request.pass_name, "view_id": request.view_id,
-            "model": request.model, "template_hash": request.template_hash,
-            "status": status, "reason": reason, "attempts": attempts,
-            "raw": verdict.raw if verdict else None, "text": verdict.text if verdict else None,
-            "finish_reason": verdict.finish_reason if verdict else None,
-            "served_model": verdict.model if verdict else None, "via": via}
+    return {
+        "key": request.key,
+        "pass": request.pass_name,
+        "view_id": request.view_id,
+        "model": request.model,
+        "template_hash": request.template_hash,
+        "status": status,
+        "reason": reason,
+        "attempts": attempts,
+        "raw": verdict.raw if verdict else None,
+        "text": verdict.text if verdict else None,
+        "finish_reason": verdict.finish_reason if verdict else None,
+        "served_model": verdict.model if verdict else None,
+        "via": via,
+    }

@@ -27,8 +27,8 @@ from dataclasses import dataclass
 
 import aiohttp
 
-from .passes import Request, Verdict
-from .requests import endpoint_url
+from puffin4m.text.passes import Request, Verdict
+from puffin4m.vlm.requests import endpoint_url
 
 FATAL_STATUS = {401, 403, 404}
 REFUSED_STATUS = {400, 413, 422}  # the request itself is wrong: settled, never retried
@@ -105,8 +105,13 @@ class ChatClient:
     """One endpoint, at most `concurrency` requests in flight (a waiting request holds no
     connection and no timeout runs for it; backoff sleeps hold no slot)."""
 
-    def __init__(self, endpoint: str, api_key: str | None = None,
-                 policy: RetryPolicy = RetryPolicy(), concurrency: int = 16):
+    def __init__(
+        self,
+        endpoint: str,
+        api_key: str | None = None,
+        policy: RetryPolicy = RetryPolicy(),
+        concurrency: int = 16,
+    ):
         self.url = endpoint_url(endpoint)
         self.policy = policy
         self.concurrency = concurrency
@@ -117,12 +122,13 @@ class ChatClient:
         self._session: aiohttp.ClientSession | None = None
         self._slots: asyncio.Semaphore | None = None
 
-    async def __aenter__(self) -> "ChatClient":
+    async def __aenter__(self) -> ChatClient:
         self._slots = asyncio.Semaphore(self.concurrency)
         connector = aiohttp.TCPConnector(limit=self.concurrency)
         timeout = aiohttp.ClientTimeout(total=self.policy.timeout_s)
-        self._session = aiohttp.ClientSession(connector=connector, timeout=timeout,
-                                              headers=self._headers)
+        self._session = aiohttp.ClientSession(
+            connector=connector, timeout=timeout, headers=self._headers
+        )
         return self
 
     async def __aexit__(self, *exc) -> None:
@@ -145,8 +151,9 @@ class ChatClient:
             if attempt < self.policy.max_attempts:
                 await asyncio.sleep(self.policy.delay(attempt, step.retry_after))
         reason = f"gave up after {self.policy.max_attempts} attempts: {_summary(reasons)}"
-        return Outcome("failed" if answered else "error", self.policy.max_attempts, reason,
-                       answered)
+        return Outcome(
+            "failed" if answered else "error", self.policy.max_attempts, reason, answered
+        )
 
     async def _attempt(self, request: Request) -> _Attempt:
         self.requests_sent += 1
@@ -159,10 +166,13 @@ class ChatClient:
         except aiohttp.ClientError as error:
             return _Attempt(reason=f"connection error ({type(error).__name__})")
         if status in FATAL_STATUS:
-            raise EndpointError(f"HTTP {status} from {self.url}: {payload[:300].decode(errors='replace')}")
+            raise EndpointError(
+                f"HTTP {status} from {self.url}: {payload[:300].decode(errors='replace')}"
+            )
         if status in REFUSED_STATUS:
-            return _Attempt(reason=f"HTTP {status}: {payload[:200].decode(errors='replace')}",
-                            refused=True)
+            return _Attempt(
+                reason=f"HTTP {status}: {payload[:200].decode(errors='replace')}", refused=True
+            )
         if status != 200:
             return _Attempt(reason=f"HTTP {status}", retry_after=retry_after)
         try:

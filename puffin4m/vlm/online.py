@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import asyncio
 
-from .cache import ResponseCache, settled_record
-from .client import ChatClient
-from .passes import Request, Result, result_of
+from puffin4m.text.passes import Request, Result, result_of
+from puffin4m.vlm.cache import ResponseCache, settled_record
+from puffin4m.vlm.client import ChatClient
 
 
 class Answerer:
@@ -32,8 +32,9 @@ class Answerer:
             shared = await asyncio.shield(self._inflight[key])
             return result_of(request, shared.record, shared.reason)
         record = self.cache.get(key)
-        if record is not None and (record["status"] == "ok" or not self.retry_failed
-                                   or key in self._sent):
+        if record is not None and (
+            record["status"] == "ok" or not self.retry_failed or key in self._sent
+        ):
             return result_of(request, record)
         if key in self._errors:
             return result_of(request, None, self._errors[key])
@@ -48,13 +49,15 @@ class Answerer:
         finally:
             del self._inflight[key]
         if outcome.settled:
-            record = settled_record(request, outcome.status, outcome.attempts, outcome.reason,
-                                    outcome.verdict, "online")
+            record = settled_record(
+                request, outcome.status, outcome.attempts, outcome.reason, outcome.verdict, "online"
+            )
             await self.cache.append_async(record)
             result = result_of(request, record, cached=False)
         else:
             self._errors[key] = outcome.reason
-            result = result_of(request, None, outcome.reason, cached=False,
-                               attempts=outcome.attempts)
+            result = result_of(
+                request, None, outcome.reason, cached=False, attempts=outcome.attempts
+            )
         future.set_result(result)
         return result

@@ -42,8 +42,10 @@ def chat_body(model: str, prompt: str, params: dict, image_url: str | None = Non
     if image_url is None:
         content: str | list = prompt
     else:
-        content = [{"type": "image_url", "image_url": {"url": image_url}},
-                   {"type": "text", "text": prompt}]
+        content = [
+            {"type": "image_url", "image_url": {"url": image_url}},
+            {"type": "text", "text": prompt},
+        ]
     return {"model": model, "messages": [{"role": "user", "content": content}], **params}
 
 

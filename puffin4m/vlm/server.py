@@ -29,14 +29,23 @@ from dataclasses import dataclass, field
 
 from aiohttp import web
 
-from .requests import data_key, has_image, prompt_of, request_key
+from puffin4m.vlm.requests import data_key, has_image, prompt_of, request_key
 
-HTTP_FAULTS = ("rate_limit", "server_error", "unavailable", "slow", "drop", "malformed_json",
-               "empty_choices")
+HTTP_FAULTS = (
+    "rate_limit",
+    "server_error",
+    "unavailable",
+    "slow",
+    "drop",
+    "malformed_json",
+    "empty_choices",
+)
 ANSWER_FAULTS = ("empty_answer", "truncated", "refusal", "missing_term", "no_score")
 FAULTS = HTTP_FAULTS + ANSWER_FAULTS
-_TERM_LINES = {name: re.compile(rf"^- {label}: (.+)$", re.M) for name, label in
-               (("roll", "Roll"), ("pitch", "Pitch"), ("vfov", "Field of view"))}
+_TERM_LINES = {
+    name: re.compile(rf"^- {label}: (.+)$", re.M)
+    for name, label in (("roll", "Roll"), ("pitch", "Pitch"), ("vfov", "Field of view"))
+}
 _SCORE_ASKED = re.compile(r"\binteger score from 1\b.*\bto 10\b", re.S)
 
 
@@ -62,16 +71,20 @@ def dry_run_answer(body: dict, key: str | None = None) -> str:
     terms = _terms_asked(body)
     if terms:
         roll, pitch, vfov = terms
-        return (f"<think>Dry run: the horizon and vertical edges lean as a {roll} makes them. "
-                f"The ground and the upper part of the scene are framed as in a {pitch}. "
-                f"The extent and depth of the scene fit a {vfov}.</think>")
+        return (
+            f"<think>Dry run: the horizon and vertical edges lean as a {roll} makes them. "
+            f"The ground and the upper part of the scene are framed as in a {pitch}. "
+            f"The extent and depth of the scene fit a {vfov}.</think>"
+        )
     key = key or request_key(body)
     if _asks_score(body):
         return str(dry_run_score(key))
     digest = key[:8]
     if has_image(body):
-        return (f"Dry-run caption {digest}: a perspective view cut from a panorama. "
-                "No model has looked at this image.")
+        return (
+            f"Dry-run caption {digest}: a perspective view cut from a panorama. "
+            "No model has looked at this image."
+        )
     return f"Dry-run summary {digest} of the given text."
 
 
@@ -81,10 +94,19 @@ def _without_pitch_term(text: str) -> str:
 
 def completion_response(body: dict, content: str | None, finish_reason: str = "stop") -> dict:
     """A chat-completions response answering `body` with `content`."""
-    return {"id": f"chatcmpl-dry-{time.time_ns()}", "object": "chat.completion",
-            "created": int(time.time()), "model": body.get("model", "dry-run"),
-            "choices": [{"index": 0, "finish_reason": finish_reason,
-                         "message": {"role": "assistant", "content": content}}]}
+    return {
+        "id": f"chatcmpl-dry-{time.time_ns()}",
+        "object": "chat.completion",
+        "created": int(time.time()),
+        "model": body.get("model", "dry-run"),
+        "choices": [
+            {
+                "index": 0,
+                "finish_reason": finish_reason,
+                "message": {"role": "assistant", "content": content},
+            }
+        ],
+    }
 
 
 @dataclass(frozen=True)
@@ -163,20 +185,27 @@ class ChatServer:
         except ValueError:
             return web.json_response({"error": {"message": "the body is not JSON"}}, status=400)
         fault = self.faults.fault(key, self._seen[key])
-        if ((fault == "missing_term" and _terms_asked(body) is None)
-                or (fault == "no_score" and not _asks_score(body))):
-            fault = None  # only a reasoning answer has terms, a scoring answer a score, to leave out
+        if (fault == "missing_term" and _terms_asked(body) is None) or (
+            fault == "no_score" and not _asks_score(body)
+        ):
+            fault = (
+                None  # only a reasoning answer has terms, a scoring answer a score, to leave out
+            )
         self._seen[key] += 1
         if self.keep_log:
             self.log.append(Served(time.time(), key, fault))
         if self.latency_s:
             await asyncio.sleep(self.latency_s)
         if fault == "rate_limit":
-            return web.json_response({"error": {"message": "rate limited"}}, status=429,
-                                     headers={"Retry-After": self.retry_after})
+            return web.json_response(
+                {"error": {"message": "rate limited"}},
+                status=429,
+                headers={"Retry-After": self.retry_after},
+            )
         if fault in ("server_error", "unavailable"):
-            return web.json_response({"error": {"message": fault}},
-                                     status=500 if fault == "server_error" else 503)
+            return web.json_response(
+                {"error": {"message": fault}}, status=500 if fault == "server_error" else 503
+            )
         if fault == "slow":
             await asyncio.sleep(self.slow_s)
         if fault == "drop":
@@ -228,7 +257,7 @@ class ChatServer:
         self._thread.join()
         self._loop.close()
 
-    def __enter__(self) -> "ChatServer":
+    def __enter__(self) -> ChatServer:
         self.start()
         return self
 
@@ -237,6 +266,7 @@ class ChatServer:
 
     def serve(self) -> None:
         """Serve in the foreground until interrupted, after printing the base URL."""
+
         async def forever() -> None:
             await self._start()
             print(f"serving chat completions at {self.url}", flush=True)
@@ -250,8 +280,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--port", type=int, default=8000, help="0: any free port")
     parser.add_argument("--latency", type=float, default=0.0, help="seconds added to each answer")
     parser.add_argument("--fault-rate", type=float, default=0.0, help="share of faulty requests")
-    parser.add_argument("--faults", default=",".join(HTTP_FAULTS),
-                        help=f"comma-separated kinds to draw from: {', '.join(FAULTS)}")
+    parser.add_argument(
+        "--faults",
+        default=",".join(HTTP_FAULTS),
+        help=f"comma-separated kinds to draw from: {', '.join(FAULTS)}",
+    )
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     plan = FaultPlan(rate=args.fault_rate, kinds=tuple(args.faults.split(",")), seed=args.seed)

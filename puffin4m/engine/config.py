@@ -1,0 +1,244 @@
+"""Pipeline configuration: one TOML file (see `pipelines/`) read into frozen dataclasses.
+
+Unknown keys are errors, so a typo never silently falls back to a default.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from puffin4m.imaging.panorama_io import PanoramaLimits, ToneMap
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python < 3.11
+    import tomli as tomllib
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    """How cameras are sampled and crops written (Puffin-4M defaults, docs/architecture.md)."""
+
+    width: int = 512
+    height: int = 512
+    roll_deg: tuple[float, float] = (-45.0, 45.0)
+    pitch_deg: tuple[float, float] = (-45.0, 45.0)
+    vfov_deg: tuple[float, float] = (20.0, 105.0)
+    yaw_deg: tuple[float, float] = (0.0, 360.0)
+    # crops per panorama = clip(round(views_per_4k * W / 4096), min_views, max_views): angular
+    # resolution grows with the width, so the number of sharp crops does too.
+    views_per_4k: float = 20.0
+    min_views: int = 4
+    max_views: int = 40
+    jpeg_quality: int = 95
+    max_invalid_fraction: float = 0.01  # views with more missing pixels are not written
+    vocabulary: str = "paper"  # photographic terms: built-in name or path to a TOML file
+    # cross-view pairs: one initial view (roll = pitch = yaw = 0) and this many targets
+    cross_view_targets: int = 4
+    # photographic guidance: groups of an initial view and its neighbours
+    photography_groups: int = 1
+    photography_neighbours: int = 8
+    photography_pitch_deg: tuple[float, float] = (-20.0, 20.0)  # initial view's pitch
+    photography_offset_deg: float = 20.0  # neighbours' pitch and yaw offsets, U[-x, x]
+
+    def __post_init__(self) -> None:
+        for name in ("roll_deg", "pitch_deg", "vfov_deg", "yaw_deg", "photography_pitch_deg"):
+            low, high = getattr(self, name)
+            if not low <= high:
+                raise ValueError(f"render.{name} must be [low, high], got {[low, high]}")
+        if not (self.vfov_deg[0] > 0.0 and self.vfov_deg[1] < 180.0):
+            raise ValueError(f"render.vfov_deg must lie in (0, 180), got {self.vfov_deg}")
+        if self.min_views < 1 or self.max_views < self.min_views:
+            raise ValueError("render needs 1 <= min_views <= max_views")
+        if min(self.cross_view_targets, self.photography_groups, self.photography_neighbours) < 0:
+            raise ValueError("render: cross-view and photography counts must be >= 0")
+        if self.width < 1 or self.height < 1:
+            raise ValueError("render.width and render.height must be positive")
+
+    @property
+    def ranges(self) -> dict[str, tuple[float, float]]:
+        """Sampling ranges in radians."""
+        return {
+            name: (
+                math.radians(getattr(self, f"{name}_deg")[0]),
+                math.radians(getattr(self, f"{name}_deg")[1]),
+            )
+            for name in ("roll", "pitch", "vfov", "yaw")
+        }
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """How work is split: panoramas are grouped into chunks by the first `chunk_digits` hex
+    digits of their id (16^digits chunks at most; 3 gives about 50 panoramas a chunk at 200K)."""
+
+    chunk_digits: int = 3
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.chunk_digits <= 16:
+            raise ValueError(f"pipeline.chunk_digits must be in 1..16, got {self.chunk_digits}")
+
+
+@dataclass(frozen=True)
+class SplitConfig:
+    """Which panoramas are held out for the benchmarks (puffin4m.stages.split)."""
+
+    heldout_fraction: float = 0.01  # 1% of 200K panoramas: 2,000 for 1,650 benchmark images
+    near_duplicate_bits: int = 8  # pHash Hamming distance (of 64 bits) that joins two panoramas
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.heldout_fraction <= 1.0:
+            raise ValueError(f"split.heldout_fraction must be in [0, 1]: {self.heldout_fraction}")
+        if not 0 <= self.near_duplicate_bits <= 64:
+            raise ValueError(f"split.near_duplicate_bits not in 0..64: {self.near_duplicate_bits}")
+
+
+@dataclass(frozen=True)
+class MapsConfig:
+    """Whether `run` stores camera maps as files (they are a pure function of the labels)."""
+
+    store: bool = False
+    dtype: str = "float16"
+
+    def __post_init__(self) -> None:
+        if self.dtype not in ("float16", "float32"):
+            raise ValueError(f"perspective_field.dtype must be float16 or float32: {self.dtype}")
+
+
+@dataclass(frozen=True)
+class ShardsConfig:
+    """WebDataset shards: a new shard starts at max_samples or before max_bytes is passed."""
+
+    max_samples: int = 20000
+    max_bytes: int = 1_000_000_000
+    with_camera_maps: bool = False
+    map_dtype: str = "float16"
+
+    def __post_init__(self) -> None:
+        if self.max_samples < 1 or self.max_bytes < 1:
+            raise ValueError("shards.max_samples and shards.max_bytes must be positive")
+        if self.map_dtype not in ("float16", "float32"):
+            raise ValueError(f"shards.map_dtype must be float16 or float32: {self.map_dtype}")
+
+
+@dataclass(frozen=True)
+class CaptionConfig:
+    """How the caption stage asks its model (docs/architecture.md): sampling, answer lengths per
+    pass, retries and the number of requests in flight."""
+
+    concurrency: int = 16
+    temperature: float = 0.2
+    max_tokens_caption: int = 256
+    max_tokens_distill: int = 128
+    max_tokens_reasoning: int = 384
+    max_attempts: int = 6  # per request, counting rejected answers
+    timeout_s: float = 120.0  # per attempt
+    backoff_s: float = 1.0  # ceiling of the first backoff; doubles per failure
+    max_backoff_s: float = 60.0
+
+    def __post_init__(self) -> None:
+        if self.concurrency < 1 or self.max_attempts < 1:
+            raise ValueError("caption.concurrency and caption.max_attempts must be >= 1")
+        if self.timeout_s <= 0 or self.backoff_s < 0 or self.max_backoff_s < self.backoff_s:
+            raise ValueError("caption needs timeout_s > 0 and 0 <= backoff_s <= max_backoff_s")
+
+    def params(self, pass_name: str) -> dict:
+        """Sampling parameters of a pass's requests."""
+        return {
+            "temperature": self.temperature,
+            "max_tokens": getattr(self, f"max_tokens_{pass_name}"),
+        }
+
+
+@dataclass(frozen=True)
+class AestheticConfig:
+    """How the aesthetic stage asks for scores (docs/architecture.md; the client's concurrency,
+    retries and timeouts are the [caption] section's) and how many of the four criteria must
+    vote for a group to get a label (puffin4m.stages.aesthetic)."""
+
+    temperature: float = 0.0  # a score, not prose: the most likely answer
+    max_tokens: int = 16  # "7" is one token; a longer answer is cut off and rejected
+    min_criteria: int = 3
+
+    def __post_init__(self) -> None:
+        if self.max_tokens < 1 or not 1 <= self.min_criteria <= 4:
+            raise ValueError("aesthetic needs max_tokens >= 1 and min_criteria in 1..4")
+
+    def params(self, pass_name: str) -> dict:
+        """Sampling parameters of a scoring pass's requests (the same for every criterion)."""
+        return {"temperature": self.temperature, "max_tokens": self.max_tokens}
+
+
+@dataclass(frozen=True)
+class AlignConfig:
+    """Gravity alignment (puffin4m.imaging.alignment): the resolution lines are found at, when an estimate is
+    trusted, and what render does with panoramas whose alignment is not "ok"."""
+
+    analysis_width: int = 1024  # wider panoramas are area-averaged to this width first
+    min_lines: int = 30  # segments through the vertical vanishing point an "ok" estimate needs
+    min_confidence: float = 0.5  # estimates less likely to be within 0.5 degrees are no_structure
+    policy: str = "keep"  # no_structure / failed panoramas: "keep" (as captured) or "skip"
+
+    def __post_init__(self) -> None:
+        if self.policy not in ("keep", "skip"):
+            raise ValueError(f"align.policy must be keep or skip: {self.policy}")
+        if self.analysis_width < 256 or self.analysis_width % 2:
+            raise ValueError(f"align.analysis_width must be even and >= 256: {self.analysis_width}")
+        if self.min_lines < 3 or not 0.0 <= self.min_confidence <= 1.0:
+            raise ValueError("align needs min_lines >= 3 and min_confidence in [0, 1]")
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    seed: int = 0
+    pipeline: RunConfig = field(default_factory=RunConfig)
+    perspective_field: MapsConfig = field(default_factory=MapsConfig)
+    shards: ShardsConfig = field(default_factory=ShardsConfig)
+    limits: PanoramaLimits = field(default_factory=PanoramaLimits)
+    tonemap: ToneMap = field(default_factory=ToneMap)
+    render: RenderConfig = field(default_factory=RenderConfig)
+    split: SplitConfig = field(default_factory=SplitConfig)
+    caption: CaptionConfig = field(default_factory=CaptionConfig)
+    align: AlignConfig = field(default_factory=AlignConfig)
+    aesthetic: AestheticConfig = field(default_factory=AestheticConfig)
+
+
+_SECTIONS = {
+    "pipeline": ("pipeline", RunConfig),
+    "perspective_field": ("perspective_field", MapsConfig),
+    "shards": ("shards", ShardsConfig),
+    "ingest": ("limits", PanoramaLimits),
+    "tonemap": ("tonemap", ToneMap),
+    "render": ("render", RenderConfig),
+    "split": ("split", SplitConfig),
+    "caption": ("caption", CaptionConfig),
+    "align": ("align", AlignConfig),
+    "aesthetic": ("aesthetic", AestheticConfig),
+}
+
+
+def _section(cls, values: dict, where: str):
+    known = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - set(known))
+    if unknown:
+        raise ValueError(f"{where}: unknown keys {unknown}; known: {sorted(known)}")
+    return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+
+
+def load_config(path: str | Path | None = None) -> PipelineConfig:
+    """Read a pipeline TOML file; None gives the built-in defaults."""
+    if path is None:
+        return PipelineConfig()
+    data = tomllib.loads(Path(path).read_text())
+    top = {k: v for k, v in data.items() if k not in _SECTIONS}
+    unknown = sorted(set(top) - {"seed", "name", "description"})
+    if unknown:
+        raise ValueError(f"{path}: unknown top-level keys {unknown}")
+    sections = {
+        attr: _section(cls, data.get(name, {}), f"{path} [{name}]")
+        for name, (attr, cls) in _SECTIONS.items()
+    }
+    return PipelineConfig(seed=int(top.get("seed", 0)), **sections)

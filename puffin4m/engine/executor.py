@@ -1,0 +1,112 @@
+"""Executors: run one function over many work items, in this process, a local process pool,
+or a Ray cluster; the same results whichever runs them.
+
+Results come back as data (functions return their own failures), so a bad panorama never
+stops a run; completion order never matters, since stages write per-chunk outputs and sort
+when merging.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from typing import Any
+
+from tqdm import tqdm
+
+KINDS = ("local", "ray")
+
+
+def _init_worker() -> None:
+    """One OpenCV thread per worker: the pool provides the parallelism."""
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
+def _call_in_worker(function: Callable, item: Any) -> Any:
+    _init_worker()
+    return function(item)
+
+
+@dataclass(frozen=True)
+class Executor:
+    """Where work runs: kind 'local' (a process pool of `workers`, inline when 1) or 'ray'
+    (tasks on the cluster at `ray_address`; a local cluster with `workers` CPUs when None)."""
+
+    kind: str = "local"
+    workers: int = 1
+    ray_address: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"executor must be one of {KINDS}, got {self.kind!r}")
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers}")
+
+    def map(
+        self,
+        function: Callable[[Any], Any],
+        items: Iterable[Any],
+        desc: str = "",
+        unit: str = "chunk",
+    ) -> Iterator[Any]:
+        """Yield function(item) for every item, in completion order, with a progress bar."""
+        items = list(items)
+        if not items:
+            return
+        with tqdm(total=len(items), desc=desc, unit=unit, dynamic_ncols=True, leave=False) as bar:
+            for result in self._results(function, items):
+                yield result
+                bar.update()
+
+    def _results(self, function, items) -> Iterator[Any]:
+        if self.kind == "ray":
+            yield from _ray_results(function, items, self.workers, self.ray_address)
+        elif self.workers == 1 or len(items) == 1:
+            yield from map(function, items)
+        else:
+            with ProcessPoolExecutor(
+                self.workers, mp_context=_context(), initializer=_init_worker
+            ) as pool:
+                for future in as_completed([pool.submit(function, item) for item in items]):
+                    yield future.result()
+
+
+def _context() -> multiprocessing.context.BaseContext:
+    """Workers forked from a server that has imported the stages once: fast to start, and
+    never forked from a parent whose library threads may hold locks."""
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(["puffin4m.stages"])
+    return context
+
+
+def _ray_results(function, items, workers: int, address: str | None) -> Iterator[Any]:
+    import ray
+
+    if not ray.is_initialized():
+        ray.init(
+            address=address,
+            num_cpus=None if address else workers,
+            include_dashboard=False,
+            log_to_driver=False,
+            configure_logging=False,
+        )
+    task = ray.remote(num_cpus=1)(_call_in_worker)
+    pending = [task.remote(function, item) for item in items]
+    while pending:
+        done, pending = ray.wait(pending, num_returns=1)
+        yield ray.get(done[0])
+
+
+def map_unordered(
+    function: Callable[[Any], Any],
+    items: Iterable[Any],
+    workers: int = 1,
+    desc: str = "",
+    unit: str = "pano",
+) -> Iterator[Any]:
+    """Executor("local", workers).map(...): the local pool, for callers without an Executor."""
+    return Executor("local", workers).map(function, items, desc, unit)

@@ -1,0 +1,415 @@
+"""Image I/O edge of puffin4m: find, validate, decode and write images (docs/architecture.md).
+
+Every file read or written by the tool goes through this module, so the rest of the code only
+sees numpy arrays:
+
+- Panoramas are read with OpenImageIO, so any format it reads works (8/16-bit and float).
+  `read_panorama` returns (H, W, 3) uint8 sRGB plus an optional validity mask: 8-bit data as
+  stored, 16-bit data rounded as x / 257, float (linear) data tone-mapped by `tonemap_to_srgb8`.
+- Header checks (`probe`) reject bad files before any pixel is decoded: missing, empty, not an
+  image, not 2:1, too small, too many pixels (a decompression-bomb guard), odd channel layouts.
+- Decode errors are never ignored: OIIO's JPEG reader returns a grey-filled image for a truncated
+  file and only flags the error, so the reader's error state is checked after every read.
+- Alpha is straight (unassociated) on both sides: colour values are used as stored in the file,
+  and arrays given to `write_image` are written as they are, never (un)premultiplied.
+- Crops and maps that end up inside shards are encoded in memory with OpenCV (`encode_jpeg`,
+  `encode_png`), which is faster than a file round trip.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import OpenImageIO as oiio
+
+from puffin4m.engine.atomic import atomic_path
+
+# Extensions `find_panoramas` picks up (lower case). Formats this OIIO build lacks (e.g. HEIC)
+# are still listed so they fail with a recorded reason instead of being skipped silently.
+_IMAGE_EXTENSIONS = frozenset(
+    {
+        ".jpg",
+        ".jpeg",
+        ".jpe",
+        ".png",
+        ".tif",
+        ".tiff",
+        ".exr",
+        ".hdr",
+        ".rgbe",
+        ".webp",
+        ".jxl",
+        ".jp2",
+        ".j2k",
+        ".heic",
+        ".heif",
+        ".avif",
+        ".bmp",
+        ".tga",
+        ".dpx",
+        ".psd",
+        ".pfm",
+        ".ppm",
+    }
+)
+_MASK_SUFFIX = ".mask.png"
+
+_FLOAT_TYPES = (oiio.HALF, oiio.FLOAT, oiio.DOUBLE)
+# Accepted channel layouts: channel count -> index OIIO must report as alpha (-1: none).
+_ALPHA_INDEX = {1: -1, 2: 1, 3: -1, 4: 3}
+_OIIO_TYPES = {
+    np.dtype(np.uint8): "uint8",
+    np.dtype(np.uint16): "uint16",
+    np.dtype(np.float16): "half",
+    np.dtype(np.float32): "float",
+}
+_QUALITY_FORMATS = ("jpeg", "webp")  # OIIO formats whose "Compression" takes "<format>:<quality>"
+
+_LUMA = np.array([0.2126, 0.7152, 0.0722], np.float32)  # Rec. 709 / sRGB primaries
+_LOG_EPS = 1e-6  # Reinhard's delta: keeps log() finite on black pixels
+_BLOCK_PIXELS = 1 << 20  # tone-map in row blocks so float temporaries stay around 12 MB
+
+
+@dataclass(frozen=True)
+class PanoramaLimits:
+    """What a panorama must satisfy to be used, all checked from the header alone."""
+
+    min_height: int = 128  # minimum panorama height in pixels
+    max_pixels: int = 2**28  # decompression-bomb guard on W * H
+    aspect_slack: int = 1  # equirectangular: |W - 2H| <= slack pixels
+
+
+@dataclass(frozen=True)
+class ToneMap:
+    """Reinhard et al. 2002 global operator for float (linear) inputs, with automatic exposure.
+
+    With the luminance L = 0.2126 R + 0.7152 G + 0.0722 B (Rec. 709):
+    L_avg = exp(mean(log(1e-6 + L))) (log-average, eq. 1), L_s = key * L / L_avg (eq. 2),
+    L_d = L_s (1 + L_s / white^2) / (1 + L_s) (eq. 4), and each pixel's RGB is scaled by L_d / L.
+    The result is clipped to [0, 1], encoded with the sRGB OETF and rounded to uint8. Because of
+    L_avg, multiplying the input by a constant leaves the output unchanged (up to the 1e-6).
+    """
+
+    key: float = 0.18  # middle grey: where the log-average luminance lands
+    white: float | None = None  # smallest L_s mapped to pure white; None = max of L_s
+
+    def __post_init__(self) -> None:
+        if not self.key > 0 or (self.white is not None and not self.white > 0):
+            raise ValueError(f"ToneMap needs key > 0 and white > 0 or None, got {self}")
+
+
+class PanoramaError(Exception):
+    """A file that cannot be used as a panorama; str() is "<path>: <reason>"."""
+
+    def __init__(self, path: str | os.PathLike, reason: str):
+        super().__init__(str(path), reason)  # both in args, so the error pickles across processes
+        self.path = str(path)
+        self.reason = reason
+
+    def __str__(self) -> str:
+        return f"{self.path}: {self.reason}"
+
+
+@dataclass(frozen=True)
+class PanoramaInfo:
+    """Header facts about a panorama file, as OIIO reports them."""
+
+    path: str
+    width: int
+    height: int
+    channels: int
+    format: str  # OIIO format name: "jpeg", "png", "openexr", "hdr", "tiff", "webp", ...
+    bit_depth: int  # bits per stored sample: 8, 16 (also half), 32 (also float), 64 (double)
+    is_float: bool
+    has_alpha: bool
+
+
+@dataclass
+class Panorama:
+    """A decoded panorama: what every later stage samples from."""
+
+    rgb: np.ndarray  # (H, W, 3) uint8 sRGB, C-contiguous
+    valid: np.ndarray | None  # (H, W) bool, False where pixels are missing; None: all valid
+    info: PanoramaInfo
+
+
+def find_panoramas(directory: str | os.PathLike) -> list[Path]:
+    """All image files under directory (recursive, sorted), leaving out `*.mask.png` masks."""
+    root = Path(directory)
+    if not root.is_dir():
+        raise NotADirectoryError(f"{root}: not a directory")
+    return sorted(
+        p
+        for p in root.rglob("*")
+        if p.suffix.lower() in _IMAGE_EXTENSIONS and not _is_mask(p) and p.is_file()
+    )
+
+
+def mask_path_for(path: str | os.PathLike) -> Path:
+    """Where the optional validity mask of a panorama lives: "<stem>.mask.png" beside it."""
+    path = Path(path)
+    return path.with_name(path.stem + _MASK_SUFFIX)
+
+
+def _is_mask(path: Path) -> bool:
+    """Whether path is a validity mask (named as mask_path_for names them), not a panorama."""
+    return path.name.lower().endswith(_MASK_SUFFIX)
+
+
+def probe(path: str | os.PathLike, limits: PanoramaLimits = PanoramaLimits()) -> PanoramaInfo:
+    """Read and validate the header only; raises PanoramaError saying what is wrong."""
+    path = Path(path)
+    with _open(path) as inp:
+        return _checked_info(path, inp, limits)
+
+
+def read_panorama(
+    path: str | os.PathLike,
+    limits: PanoramaLimits = PanoramaLimits(),
+    tonemap: ToneMap = ToneMap(),
+) -> Panorama:
+    """Validate, then decode once into uint8 sRGB plus the validity from alpha and/or mask file.
+
+    Integer data is converted to uint8 by OIIO while decoding (16-bit: round(x / 257), checked
+    exactly by the tests) and float data is read at its stored precision (half stays half), so
+    the full-size buffers are the decoded pixels and the uint8 result, which for 8-bit RGB is
+    the same array; tone mapping works in row blocks.
+    """
+    path = Path(path)
+    with _open(path) as inp:
+        info = _checked_info(path, inp, limits)
+        valid = _read_mask(path, info)  # before the big decode: a bad mask fails fast
+        pixel_type = ("half" if info.bit_depth == 16 else "float") if info.is_float else "uint8"
+        pixels = _decode(inp, path, info.channels, pixel_type)
+    colour = pixels[..., : 1 if info.channels <= 2 else 3]
+    if colour.shape[2] == 1:
+        colour = np.broadcast_to(colour, (info.height, info.width, 3))
+    rgb = tonemap_to_srgb8(colour, tonemap) if info.is_float else np.ascontiguousarray(colour)
+    if info.has_alpha:
+        opaque = pixels[..., -1] >= (0.5 if info.is_float else 128)  # alpha >= 0.5
+        valid = opaque if valid is None else valid & opaque
+    return Panorama(rgb=rgb, valid=valid, info=info)
+
+
+@contextmanager
+def _open(path: Path) -> Iterator[oiio.ImageInput]:
+    """An open OIIO reader for path (colour as stored, not premultiplied), closed afterwards."""
+    if not path.is_file():
+        raise PanoramaError(path, "no such file" if not path.exists() else "not a regular file")
+    if path.stat().st_size == 0:
+        raise PanoramaError(path, "empty file")
+    config = oiio.ImageSpec()
+    config.attribute("oiio:UnassociatedAlpha", 1)
+    inp = oiio.ImageInput.open(str(path), config)
+    if inp is None:
+        raise PanoramaError(path, f"not a readable image ({_one_line(oiio.geterror())})")
+    try:
+        yield inp
+    finally:
+        inp.close()
+
+
+def _checked_info(path: Path, inp: oiio.ImageInput, limits: PanoramaLimits) -> PanoramaInfo:
+    """PanoramaInfo from the open file's header, or PanoramaError if it breaks the limits."""
+    spec = inp.spec()
+    info = PanoramaInfo(
+        path=str(path),
+        width=spec.width,
+        height=spec.height,
+        channels=spec.nchannels,
+        format=inp.format_name(),
+        bit_depth=spec.format.size() * 8,
+        is_float=spec.format.basetype in _FLOAT_TYPES,
+        has_alpha=spec.alpha_channel >= 0,
+    )
+    problem = _size_problem(info, limits) or _channel_problem(spec)
+    if problem:
+        raise PanoramaError(path, problem)
+    return info
+
+
+def _size_problem(info: PanoramaInfo, limits: PanoramaLimits) -> str | None:
+    """Why the panorama's size is unusable, or None."""
+    w, h = info.width, info.height
+    if w * h > limits.max_pixels:
+        return f"{w}x{h} = {w * h} pixels exceeds the limit of {limits.max_pixels}"
+    if abs(w - 2 * h) > limits.aspect_slack:
+        return f"{w}x{h} is not a 2:1 equirectangular panorama (|W - 2H| > {limits.aspect_slack})"
+    if h < limits.min_height:
+        return f"height {h} is below the minimum of {limits.min_height}"
+    return None
+
+
+def _channel_problem(spec: oiio.ImageSpec) -> str | None:
+    """Why the channel layout is unusable (only Y, YA, RGB, RGBA are), or None."""
+    if _ALPHA_INDEX.get(spec.nchannels) == spec.alpha_channel:
+        return None
+    return f"unsupported channels {','.join(spec.channelnames)}; expected Y, YA, RGB or RGBA"
+
+
+def _decode(inp: oiio.ImageInput, path: Path, nchannels: int, pixel_type: str) -> np.ndarray:
+    """The first nchannels of subimage 0 as (H, W, C) pixel_type; raises on any reader error."""
+    pixels = inp.read_image(0, 0, 0, nchannels, pixel_type)
+    error = inp.geterror()  # set (with pixels still returned) e.g. for a truncated JPEG
+    if pixels is None or error:
+        raise PanoramaError(path, f"cannot decode ({_one_line(error)})")
+    return pixels
+
+
+def _one_line(oiio_error: str) -> str:
+    """OIIO's (possibly multi-line) error text as one line, for failure records."""
+    return "; ".join(line for line in oiio_error.splitlines() if line.strip()) or "no details"
+
+
+def _read_mask(path: Path, info: PanoramaInfo) -> np.ndarray | None:
+    """(H, W) bool from the mask file's first channel (nonzero = valid), None without a mask."""
+    mask = mask_path_for(path)
+    if not mask.exists():
+        return None
+    try:
+        with _open(mask) as inp:
+            spec = inp.spec()
+            if (spec.width, spec.height) != (info.width, info.height):
+                raise PanoramaError(
+                    mask, f"is {spec.width}x{spec.height}, expected {info.width}x{info.height}"
+                )
+            return _decode(inp, mask, 1, "unknown")[..., 0] != 0  # "unknown": as stored
+    except PanoramaError as err:
+        raise PanoramaError(path, f"mask {err}") from err
+
+
+def tonemap_to_srgb8(linear_rgb: np.ndarray, tonemap: ToneMap = ToneMap()) -> np.ndarray:
+    """(H, W, 3) linear float RGB -> uint8 sRGB with the ToneMap operator (see its docstring).
+
+    NaN, infinite and negative values count as black. Works in row blocks (two passes: the
+    log-average and peak, then the mapping), so memory beyond the output stays small.
+    """
+    if linear_rgb.ndim != 3 or linear_rgb.shape[2] != 3 or linear_rgb.dtype.kind != "f":
+        raise ValueError(f"expected (H, W, 3) float RGB, got {linear_rgb.shape} {linear_rgb.dtype}")
+    height, width = linear_rgb.shape[:2]
+    log_average, peak = _log_average_and_peak(linear_rgb)
+    scale = tonemap.key / log_average
+    white = peak * scale if tonemap.white is None else tonemap.white
+    inv_white2 = 1.0 / white**2 if white > 0 else 0.0
+    out = np.empty((height, width, 3), np.uint8)
+    for rows in _row_blocks(height, width):
+        rgb = _light(linear_rgb[rows])
+        lum = rgb @ _LUMA
+        scaled = lum * scale
+        display = scaled * (1 + scaled * inv_white2) / (1 + scaled)
+        ratio = np.divide(display, lum, out=np.zeros_like(lum), where=lum > 0)
+        out[rows] = _srgb8(rgb * ratio[..., None])
+    return out
+
+
+def _log_average_and_peak(linear_rgb: np.ndarray) -> tuple[float, float]:
+    """Reinhard's log-average luminance (eq. 1) and the maximum luminance of an image."""
+    log_sum, peak = 0.0, 0.0
+    for rows in _row_blocks(*linear_rgb.shape[:2]):
+        lum = _light(linear_rgb[rows]) @ _LUMA
+        log_sum += float(np.log(lum + _LOG_EPS).sum(dtype=np.float64))
+        peak = max(peak, float(lum.max()))
+    return math.exp(log_sum / (linear_rgb.shape[0] * linear_rgb.shape[1])), peak
+
+
+def _row_blocks(height: int, width: int) -> Iterator[slice]:
+    """Row slices covering an image in blocks of about _BLOCK_PIXELS pixels."""
+    rows = max(1, _BLOCK_PIXELS // width)
+    return (slice(y, y + rows) for y in range(0, height, rows))
+
+
+def _light(block: np.ndarray) -> np.ndarray:
+    """float32 copy of a block of linear values with NaN, infinities and negatives set to 0."""
+    block = np.nan_to_num(block.astype(np.float32), copy=False, nan=0.0, posinf=0.0, neginf=0.0)
+    return np.maximum(block, 0.0, out=block)
+
+
+def _srgb8(linear: np.ndarray) -> np.ndarray:
+    """sRGB OETF (IEC 61966-2-1) of linear values clipped to [0, 1], rounded to uint8."""
+    v = np.clip(linear, 0.0, 1.0)
+    v = np.where(v <= 0.0031308, 12.92 * v, 1.055 * np.power(v, 1 / 2.4) - 0.055)
+    return np.rint(v * 255).astype(np.uint8)
+
+
+def write_image(path: str | os.PathLike, array: np.ndarray, quality: int = 95) -> None:
+    """Write an (H, W[, C]) uint8/uint16/float16/float32 array, C in 1, 3, 4 (RGB(A)), with OIIO.
+
+    The format comes from the extension; quality applies to JPEG and WebP. The file appears
+    atomically (a temporary file in the same directory, then os.replace), so a crash never
+    leaves a half-written image that a resumed run would take as done.
+    """
+    path = Path(path)
+    pixels = _as_hwc(array, _OIIO_TYPES, (1, 3, 4), str(path))
+    out = oiio.ImageOutput.create(str(path))
+    if out is None:
+        raise ValueError(f"{path}: cannot write this format ({oiio.geterror()})")
+    height, width, channels = pixels.shape
+    spec = oiio.ImageSpec(width, height, channels, _OIIO_TYPES[pixels.dtype])
+    if channels == 1:
+        spec.channelnames = ("Y",)
+    spec.attribute("oiio:UnassociatedAlpha", 1)  # write alpha images as given
+    if out.format_name() in _QUALITY_FORMATS:
+        spec.attribute("Compression", f"{out.format_name()}:{quality}")
+    with atomic_path(path) as tmp:
+        written = out.open(str(tmp), spec) and out.write_image(pixels)
+        error = out.geterror()
+        if not (out.close() and written):
+            raise OSError(f"{path}: cannot write image ({error or out.geterror()})")
+
+
+def encode_jpeg(rgb: np.ndarray, quality: int = 95) -> bytes:
+    """JPEG bytes of an (H, W, 3) uint8 RGB array (OpenCV: fast, no file)."""
+    rgb = _as_hwc(rgb, (np.uint8,), (3,), "encode_jpeg")
+    bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+    return _imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, quality])
+
+
+def encode_png(image: np.ndarray) -> bytes:
+    """PNG bytes of an (H, W[, C]) uint8/uint16 array, C in 1 (grey), 3 (RGB), 4 (RGBA)."""
+    image = _as_hwc(image, (np.uint8, np.uint16), (1, 3, 4), "encode_png")
+    to_bgr = {3: cv2.COLOR_RGB2BGR, 4: cv2.COLOR_RGBA2BGRA}.get(image.shape[2])
+    return _imencode(".png", image if to_bgr is None else cv2.cvtColor(image, to_bgr))
+
+
+def _imencode(ext: str, image: np.ndarray, params: list[int] | None = None) -> bytes:
+    """cv2.imencode as bytes, raising instead of returning a failure flag."""
+    ok, buffer = cv2.imencode(ext, image, params or [])
+    if not ok:
+        raise ValueError(f"OpenCV could not encode a {image.shape} {image.dtype} array as {ext}")
+    return buffer.tobytes()
+
+
+def _as_hwc(
+    array: np.ndarray, dtypes: Iterable[type | np.dtype], channels: tuple[int, ...], where: str
+) -> np.ndarray:
+    """array as a C-contiguous (H, W, C) array (copied only if needed), or ValueError.
+
+    Always 3-D: OIIO 3.2's write_image crashes (segfault) on a 2-D uint16 array.
+    """
+    a = np.asarray(array)
+    if a.ndim == 2:
+        a = a[..., None]
+    if a.ndim != 3 or a.shape[2] not in channels or a.dtype not in [np.dtype(t) for t in dtypes]:
+        allowed = ", ".join(np.dtype(t).name for t in dtypes)
+        raise ValueError(
+            f"{where}: expected an (H, W) or (H, W, C) array with C in {channels} and dtype in "
+            f"({allowed}), got shape {a.shape} dtype {a.dtype}"
+        )
+    return np.ascontiguousarray(a)
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """Hex SHA-256 of a file's bytes, streamed in 1 MiB blocks (panoramas can be gigabytes)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()

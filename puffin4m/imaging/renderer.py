@@ -1,0 +1,374 @@
+"""Anti-aliased rendering of pinhole views from an equirectangular panorama.
+
+A panorama is decoded once and turned into a *latitude-compensated Gaussian pyramid*, then any
+number of views sample it:
+
+- Level m + 1 is level m prefiltered by a [1 4 6 4 1]/16 binomial (wrapping at the seam and
+  continuing across the poles) and averaged 2x2, so every level is itself an equirectangular
+  image with the pixel-centre convention of `camera`.
+- Equirectangular rows stretch by 1/cos(latitude): a footprint that is round on the sphere is
+  1/cos(lat) times wider than tall in the panorama. Each level's rows are therefore blurred
+  horizontally (wrapping at the seam) by the extra width that makes its filter round on the sphere,
+  sigma_h^2 = sigma_v^2 (1/cos^2 - 1). Near the poles whole rows average out, as they should.
+- Each output pixel's footprint on the sphere is the angle its pinhole pixel subtends,
+  1 / (f |d_c|) radians (tangential extent); it picks a continuous pyramid level per pixel, and
+  the two nearest levels are sampled bilinearly (wrapping at the seam, interpolating across the
+  poles) and blended.
+
+So the filter of every output pixel follows its footprint: no aliasing on fine texture, no extra
+blur on coarse texture, no seam, no pole artefact.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from puffin4m.geometry.camera import Camera, equirect_row_latitude
+
+PYRAMID_ALIGN = 64  # panorama widths are resampled once to a multiple of this (exact levels)
+_BINOMIAL = np.array([1.0, 2.0, 1.0], np.float32) / 4.0
+_STEP_VARIANCE = 1.0 / 16.0 + 1.0 / 2.0  # 2x2 box + binomial, in units of the coarser level
+_BILINEAR_VARIANCE = 1.0 / 6.0  # mean variance of bilinear interpolation, in level px^2
+_BAND_ROWS = 256  # output rows per downsampling band: bounds temporary memory
+_BLOCK_ROWS = 32  # latitude compensation is done lazily in blocks of this many rows
+_FFT_SIGMA = 8.0  # rows blurred wider than this (px) use an exact circular FFT blur
+_SIGMA_STEP = 2.0**0.25  # rows whose blur differs by less than this ratio share one filter
+_MIN_SIGMA = 0.25  # narrower row blurs are below what bilinear sampling already does
+_SKIP = -(10**6)  # group code of rows left alone
+_MIN_SHIFT = 0.01  # rows whose centroid is off by less (in pixels) are not recentred
+
+
+def _cast(values: np.ndarray, dtype) -> np.ndarray:
+    """Float results back to the image dtype, rounding and saturating integer types."""
+    if np.issubdtype(dtype, np.integer):
+        return np.clip(np.rint(values), 0, np.iinfo(dtype).max).astype(dtype)
+    return values.astype(dtype)
+
+
+def _vertical_sigma(level: int) -> float:
+    """Effective vertical filter sigma of pyramid level m (in level-m pixels), bilinear included."""
+    variance = 0.0
+    for _ in range(level):
+        variance = variance / 4.0 + _STEP_VARIANCE
+    return float(np.sqrt(variance + _BILINEAR_VARIANCE))
+
+
+def across_pole_rows(image: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Rows of an equirectangular image by index, where indices past a pole continue on the far
+    side of it: row -1 - k is row k seen across the north pole (rolled by half the width)."""
+    height, width = image.shape[:2]
+    rows = np.asarray(rows)
+    north, south = rows < 0, rows >= height
+    source = np.where(north, -1 - rows, np.where(south, 2 * height - 1 - rows, rows))
+    out = image[source]
+    flipped = north | south
+    if flipped.any():
+        out[flipped] = np.roll(out[flipped], width // 2, axis=1)
+    return out
+
+
+def _smooth_wrapped(image: np.ndarray) -> np.ndarray:
+    """Separable _BINOMIAL blur that wraps at the seam and continues across the poles.
+
+    The interior is filtered in one call; only the one-pixel border, whose neighbours lie across
+    the seam or a pole, is recomputed from small padded strips (no full-size padded copy).
+    """
+    height, width = image.shape[:2]
+    blur = lambda a: cv2.sepFilter2D(a, -1, _BINOMIAL, _BINOMIAL).reshape(a.shape)
+    out = blur(image)
+    beyond = across_pole_rows(image, np.array([-1, height]))
+    for rows, target in (
+        (np.concatenate([beyond[:1], image[:2]]), 0),
+        (np.concatenate([image[-2:], beyond[1:]]), height - 1),
+    ):
+        rows = np.concatenate([rows[:, -1:], rows, rows[:, :1]], axis=1)
+        out[target] = blur(rows)[1, 1:-1]
+    columns = np.array([width - 2, width - 1, 0, 1])  # the first/last columns with neighbours
+    strip = np.concatenate([beyond[:1, columns], image[:, columns], beyond[1:, columns]])
+    strip = blur(strip)[1:-1]
+    out[:, -1], out[:, 0] = strip[:, 1], strip[:, 2]
+    return out
+
+
+def _downsample(image: np.ndarray) -> np.ndarray:
+    """The next pyramid level: 2x2 area average, then a small binomial on the coarse grid.
+
+    Level pixel j is centred at level-0 coordinate (j + 0.5) 2^m - 0.5, the pixel-centre
+    convention of `camera`, so every level is itself an equirectangular image.
+    """
+    height, width = image.shape[:2]
+    # bilinear at exactly half size samples between pixel pairs: the 2x2 mean, as INTER_AREA
+    # gives (bit-identical here), at a quarter of its cost
+    half = cv2.resize(image, (width // 2, height // 2), interpolation=cv2.INTER_LINEAR)
+    return _smooth_wrapped(half.reshape((height // 2, width // 2) + image.shape[2:]))
+
+
+def _row_sigmas(level: int, rows: int) -> np.ndarray:
+    """Horizontal blur per row of level m that makes its filter isotropic on the sphere."""
+    lat = equirect_row_latitude(np.arange(rows), rows)
+    return _vertical_sigma(level) * np.abs(np.tan(lat))
+
+
+def _wrap_blur_rows(band: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian blur along rows with a circular (seam-wrapping) boundary.
+
+    The band is filtered in one call; only the columns within a kernel radius of the seam are
+    recomputed, from a small strip of both ends (no full-size padded copy).
+    """
+    radius = int(np.ceil(3.0 * sigma))
+    blur = lambda a: cv2.GaussianBlur(a, (2 * radius + 1, 1), sigmaX=sigma, sigmaY=0).reshape(
+        a.shape
+    )
+    out = blur(band)
+    seam = blur(np.concatenate([band[:, -2 * radius :], band[:, : 2 * radius]], axis=1))
+    out[:, -radius:], out[:, :radius] = (
+        seam[:, radius : 2 * radius],
+        seam[:, 2 * radius : 3 * radius],
+    )
+    return out
+
+
+def _fft_blur_rows(band: np.ndarray, sigmas: np.ndarray) -> np.ndarray:
+    """Exact circular Gaussian blur of each row with its own sigma (for very wide kernels),
+    by OpenCV's row-wise DFT of each channel."""
+    rows, width = band.shape[:2]
+    freq = np.minimum(np.arange(width), width - np.arange(width)) / width  # per DFT bin
+    transfer = np.exp(-2.0 * (np.pi * freq[None, :] * sigmas[:, None]) ** 2).astype(np.float32)
+    channels = band.reshape(rows, width, -1)
+    out = np.empty(channels.shape, np.float32)
+    for c in range(channels.shape[2]):
+        spectrum = cv2.dft(
+            np.ascontiguousarray(channels[..., c], np.float32),
+            flags=cv2.DFT_ROWS | cv2.DFT_COMPLEX_OUTPUT,
+        )
+        spectrum *= transfer[..., None]
+        out[..., c] = cv2.idft(spectrum, flags=cv2.DFT_ROWS | cv2.DFT_REAL_OUTPUT | cv2.DFT_SCALE)
+    return _cast(out.reshape(band.shape), band.dtype)
+
+
+def _recentre_rows(image: np.ndarray, level: int, rows: np.ndarray) -> None:
+    """Move the filter centroid of the given rows back onto each row's latitude, in place.
+
+    Averaging along a row averages along a small circle, whose centroid lies poleward of it: a
+    wrapped Gaussian of angular sigma s shrinks the horizontal part of the mean direction by
+    exp(-s^2 / 2). Each row is replaced by the filtered image sampled (linearly between rows)
+    where that apparent latitude equals the row's own; only rows next to the poles move.
+    """
+    source = _centroid_sources(level, image.shape[:2])[rows]
+    below = np.floor(source).astype(int)
+    frac = (source - below).reshape((-1,) + (1,) * (image.ndim - 1))
+    rows_a = image[below].astype(np.float32)
+    rows_b = image[np.minimum(below + 1, image.shape[0] - 1)].astype(np.float32)
+    image[rows] = _cast(rows_a + frac * (rows_b - rows_a), image.dtype)
+
+
+def _centroid_sources(level: int, shape: tuple[int, int]) -> np.ndarray:
+    """Fractional row, per row, whose filtered centroid lies at that row's latitude."""
+    rows, width = shape
+    lat = equirect_row_latitude(np.arange(rows), rows)
+    angular_sigma = _vertical_sigma(level) / np.maximum(np.cos(lat), 1e-12) * (2.0 * np.pi / width)
+    apparent = np.arctan2(np.sin(lat), np.exp(-0.5 * angular_sigma**2) * np.cos(lat))
+    # apparent latitude decreases monotonically with the row index: invert it by interpolation
+    return np.interp(-lat, -apparent, np.arange(rows, dtype=float))
+
+
+def _blur_rows(image: np.ndarray, level: int, start: int, stop: int) -> None:
+    """Blur rows [start, stop) of a pyramid level in place by their latitude-dependent width."""
+    sigmas = _row_sigmas(level, image.shape[0])[start:stop]
+    band = image[start:stop]
+    wide = sigmas >= min(_FFT_SIGMA, image.shape[1] / 8.0)
+    if wide.any():
+        band[wide] = _fft_blur_rows(band[wide], sigmas[wide])
+    # Group consecutive rows whose sigma rounds to the same step: one filter call per group.
+    skip = (sigmas < _MIN_SIGMA) | wide
+    steps = np.round(np.log(np.maximum(sigmas, _MIN_SIGMA)) / np.log(_SIGMA_STEP)).astype(int)
+    steps[skip] = _SKIP
+    starts = np.flatnonzero(np.diff(steps, prepend=_SKIP - 1))
+    for first, last in zip(starts, np.append(starts[1:], len(steps))):
+        if steps[first] != _SKIP:
+            band[first:last] = _wrap_blur_rows(band[first:last], _SIGMA_STEP ** steps[first])
+
+
+def _aligned_size(width: int) -> tuple[int, int]:
+    width = max(PYRAMID_ALIGN, int(round(width / PYRAMID_ALIGN)) * PYRAMID_ALIGN)
+    return width, width // 2
+
+
+class Pyramid:
+    """Latitude-compensated Gaussian pyramid of one panorama.
+
+    Accepts (H, W, C) uint8 or float32 images with C in 1..4 (e.g. RGB, or RGB + validity alpha).
+    A panorama whose width is a multiple of PYRAMID_ALIGN and exactly twice its height is used as
+    it is (the caller's array becomes level 0 and is filtered in place); any other is resampled
+    once to the nearest such size. The plain Gaussian levels are built up front, the latitude
+    compensation lazily in blocks of rows, only where views look.
+    """
+
+    def __init__(self, image: np.ndarray, levels: int):
+        if image.ndim != 3 or image.shape[2] > 4:
+            raise ValueError(f"expected an (H, W, C<=4) image, got shape {image.shape}")
+        width, height = _aligned_size(image.shape[1])
+        if (width, height) != image.shape[1::-1]:
+            shrink = width < image.shape[1]
+            image = cv2.resize(
+                image, (width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
+            )
+        self.width, self.height = width, height
+        self.levels = [np.ascontiguousarray(image).reshape(height, width, -1)]
+        self.channels = self.levels[0].shape[2]
+        while len(self.levels) < min(levels, _max_levels(width, height)):
+            self.levels.append(_downsample(self.levels[-1]))
+        # per level and block of rows: 0 raw, 1 blurred, 2 blurred and (pole blocks) recentred
+        self._state = [np.zeros(-(-lv.shape[0] // _BLOCK_ROWS), np.int8) for lv in self.levels]
+
+    def rows(self, m: int, start: int, stop: int) -> np.ndarray:
+        """Level m with at least rows [start, stop) latitude-compensated."""
+        image, state = self.levels[m], self._state[m]
+        last = len(state) - 1
+        for block in range(
+            max(start, 0) // _BLOCK_ROWS, -(-min(stop, image.shape[0]) // _BLOCK_ROWS)
+        ):
+            if state[block] == 2:
+                continue
+            polar = block in (0, last)
+            # a pole block is recentred from its own rows and the next block's: blur both first
+            neighbours = {block, min(block + 1, last), max(block - 1, 0)} if polar else {block}
+            for b in sorted(neighbours):
+                if state[b] == 0:
+                    _blur_rows(image, m, b * _BLOCK_ROWS, (b + 1) * _BLOCK_ROWS)
+                    state[b] = 1 if b in (0, last) else 2
+            if polar:
+                span = np.arange(
+                    block * _BLOCK_ROWS, min((block + 1) * _BLOCK_ROWS, image.shape[0])
+                )
+                moves = np.abs(_centroid_sources(m, image.shape[:2])[span] - span) > _MIN_SHIFT
+                _recentre_rows(image, m, span[moves])
+            state[block] = 2
+        return image
+
+
+def _max_levels(width: int, height: int) -> int:
+    """Levels that halve exactly and keep at least 4 rows."""
+    levels = 1
+    while width % 2 == 0 and height % 2 == 0 and height >= 8:
+        levels, width, height = levels + 1, width // 2, height // 2
+    return levels
+
+
+def footprint_level(camera: Camera, pano_height: int) -> np.ndarray:
+    """Continuous pyramid level per pixel, log2 of its angular footprint 1/(f |d_c|) measured
+    in panorama pixels (pi / H radians each)."""
+    centre = np.float32(np.log2(pano_height / (np.pi * camera.focal)))
+    return centre - np.float32(0.5) * np.log2(camera.ray_norms_squared())
+
+
+def bilinear_equirect(
+    image: np.ndarray,
+    map_x: np.ndarray,
+    map_y: np.ndarray,
+    y_range: tuple[float, float] | None = None,
+) -> np.ndarray:
+    """Bilinear lookup (h, w, C) in an equirectangular image that wraps at the seam and
+    interpolates across the poles (map_y in [-0.5, H - 0.5]; y_range: its min and max, when
+    the caller knows them)."""
+    height = image.shape[0]
+    sample = cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+    sample = sample.reshape(map_x.shape + (-1,))
+    y_low, y_high = y_range or (map_y.min(), map_y.max())
+    if y_low < 0.0 or y_high > height - 1.0:
+        # Past the first or last row: interpolate between the row and the one across the pole,
+        # looked up in the rows (-1, 0, H-1, H).
+        polar = (map_y < 0.0) | (map_y > height - 1.0)
+        caps = across_pole_rows(image, np.array([-1, 0, height - 1, height]))
+        polar_y = map_y[polar]
+        cap_y = np.where(polar_y < 0.0, polar_y + 1.0, polar_y - height + 3.0)
+        sample[polar] = cv2.remap(
+            caps,
+            map_x[polar][:, None],
+            cap_y[:, None].astype(np.float32),
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_WRAP,
+        ).reshape(-1, sample.shape[-1])
+    return sample
+
+
+def levels_needed(cameras, pano_height: int) -> int:
+    """Pyramid levels the views need: the footprint is largest at each view's centre."""
+    centre = max(np.log2(pano_height / (np.pi * c.focal)) for c in cameras)
+    return max(int(np.floor(centre)) + 2, 2)
+
+
+def render_view(pyramid: Pyramid, camera: Camera, align: np.ndarray | None = None) -> np.ndarray:
+    """One anti-aliased pinhole view (h, w, C) of the panorama, same dtype as the pyramid.
+
+    Every pixel blends the two pyramid levels around its footprint level. Footprints shrink
+    smoothly away from the view centre, so a view spans two or three levels; each level is
+    sampled only over the bounding box of the pixels that use it.
+    """
+    u, v = camera.equirect_coordinates(pyramid.width, pyramid.height, align)
+    top = len(pyramid.levels) - 1
+    level = np.clip(footprint_level(camera, pyramid.height), 0.0, top - 1e-3)
+    # the footprint is largest at the centre and smallest in a corner: the level range
+    h, w = level.shape
+    first = int(np.floor(min(level[0, 0], level[0, -1], level[-1, 0], level[-1, -1])))
+    last = int(np.floor(level[h // 2, w // 2]))
+    v_range = float(v.min()), float(v.max())
+    if first == last:  # every pixel between the same two levels (most views)
+        below, above = (_sample_level(pyramid, m, u, v, v_range) for m in (first, first + 1))
+        level -= np.float32(first)
+        return _blend(below, above, level)
+    lowest = np.floor(level)
+    shape = (camera.height, camera.width, pyramid.channels)
+    below, above = (
+        np.empty(shape, pyramid.levels[0].dtype),
+        np.empty(shape, pyramid.levels[0].dtype),
+    )
+    for m in range(first, last + 2):
+        as_below, as_above = lowest == m, lowest == m - 1  # pixels using level m as either
+        box = _bounding_box(as_below | as_above)
+        sample = _sample_level(pyramid, m, u[box], v[box])
+        for target, used in ((below, as_below), (above, as_above)):
+            cv2.copyTo(sample, used[box].astype(np.uint8), target[box])
+    return _blend(below, above, (level - lowest).astype(np.float32))
+
+
+def _sample_level(
+    pyramid: Pyramid,
+    m: int,
+    u: np.ndarray,
+    v: np.ndarray,
+    v_range: tuple[float, float] | None = None,
+) -> np.ndarray:
+    """Bilinear samples of level m at level-0 coordinates (u, v): level m's pixel-centre
+    coordinates are (u + 0.5) 2^-m - 0.5 (v_range: v's min and max, when known)."""
+    scale, shift = np.float32(2.0**-m), np.float32(0.5 * 2.0**-m - 0.5)
+    map_x, map_y = (u, v) if m == 0 else (u * scale + shift, v * scale + shift)
+    low, high = v_range or (float(v.min()), float(v.max()))
+    y_range = low * float(scale) + float(shift), high * float(scale) + float(shift)
+    image = pyramid.rows(m, int(np.floor(y_range[0])) - 1, int(np.ceil(y_range[1])) + 2)
+    return bilinear_equirect(image, map_x, map_y, y_range)
+
+
+def _bounding_box(mask: np.ndarray) -> tuple[slice, slice]:
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    return slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1)
+
+
+def render_views(image: np.ndarray, cameras, align: np.ndarray | None = None):
+    """Render many views of one decoded panorama from one pyramid; yields (h, w, C) arrays.
+
+    `image` is filtered in place (pass a copy to keep it).
+    """
+    pyramid = Pyramid(image, levels_needed(cameras, image.shape[0]))
+    for camera in cameras:
+        yield render_view(pyramid, camera, align)
+
+
+def _blend(below: np.ndarray, above: np.ndarray, frac: np.ndarray) -> np.ndarray:
+    """(1 - frac) * below + frac * above, per pixel, in the images' dtype."""
+    if below.dtype == np.uint8 and below.shape[-1] in (1, 3, 4):
+        out = cv2.blendLinear(below, above, np.float32(1.0) - frac, frac)
+        return out.reshape(below.shape)
+    mixed = below.astype(np.float32) + frac[..., None] * (above.astype(np.float32) - below)
+    return _cast(mixed, below.dtype)

@@ -1,0 +1,1 @@
+"""Inspect: what a person looks at: camera overlays, contact sheets and the HTML report."""

@@ -1,0 +1,96 @@
+"""Export to the folder layout that Puffin's released training code reads.
+
+DEST/summary.json lists {"image", "annotation", "camera"} per view; images in local_folder/,
+captions in cap_folder/<view>.json as {"caption": caption + camera sentence} (the camera sentence
+alone when no model captioned the view), thinking text in cap_folder_cot/<view>.json when the
+reasoning pass ran, and camera maps in cam_folder/: Perspective Fields unscaled (Puffin's loader
+divides by pi/2 itself), as torch .pt files when torch is installed, else .npy (said in the
+summary of the export).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from puffin4m.engine.atomic import atomic_path, write_bytes
+from puffin4m.geometry.perspective_fields import perspective_field
+from puffin4m.outputs import samples
+from puffin4m.stages import render, shards
+from puffin4m.text import formats
+
+LAYOUT_FOLDERS = ("local_folder", "cap_folder", "cap_folder_cot", "cam_folder")
+
+
+def _place(source: Path, target: Path) -> None:
+    """Hard-link when possible (same file system), else copy."""
+    target.unlink(missing_ok=True)
+    try:
+        os.link(source, target)
+    except OSError:
+        shutil.copyfile(source, target)
+
+
+def _save_map(path: Path, field: np.ndarray, use_torch: bool) -> None:
+    with atomic_path(path) as tmp:
+        if use_torch:
+            import torch
+
+            with open(tmp, "wb") as handle:
+                torch.save(torch.from_numpy(field.astype(np.float32)), handle)
+        else:
+            with open(tmp, "wb") as handle:
+                np.save(handle, field.astype(np.float32))
+
+
+def caption_texts(row: dict, captions: dict | None) -> tuple[str, str | None]:
+    """(caption with camera sentence, thinking text or None) of one view."""
+    caption = samples.caption_block(captions)
+    sentence = formats.camera_sentence(row["roll"], row["pitch"], row["vfov"])
+    described = caption["distill"] or caption["caption"]
+    thinking = (
+        formats.thinking_answer(caption["reasoning"], row["roll"], row["pitch"], row["vfov"])
+        if caption["reasoning"]
+        else None
+    )
+    return (f"{described.strip()} {sentence}" if described else sentence), thinking
+
+
+def export_puffin(out: str | Path, dest: str | Path) -> dict:
+    """Write the Puffin layout of every training view of OUT into DEST."""
+    out, dest = Path(out), Path(dest)
+    use_torch = importlib.util.find_spec("torch") is not None
+    suffix = ".pt" if use_torch else ".npy"
+    for name in LAYOUT_FOLDERS:
+        (dest / name).mkdir(parents=True, exist_ok=True)
+    records, thinking_count = [], 0
+    rows = shards.training_rows(out)
+    captions = shards.captions_of(out, [row["view_id"] for row in rows])
+    for row in rows:
+        view = row["view_id"]
+        _place(render.stage_dir(out) / row["file"], dest / "local_folder" / f"{view}.jpg")
+        caption, thinking = caption_texts(row, captions.get(view))
+        write_bytes(dest / "cap_folder" / f"{view}.json", json.dumps({"caption": caption}).encode())
+        if thinking:
+            thinking_count += 1
+            write_bytes(
+                dest / "cap_folder_cot" / f"{view}.json", json.dumps({"caption": thinking}).encode()
+            )
+        field = perspective_field(
+            row["roll"], row["pitch"], row["vfov"], row["width"], row["height"]
+        )
+        _save_map(dest / "cam_folder" / f"{view}{suffix}", field, use_torch)
+        records.append(
+            {"image": f"{view}.jpg", "annotation": f"{view}.json", "camera": f"{view}{suffix}"}
+        )
+    write_bytes(dest / "summary.json", json.dumps(records, indent=1).encode())
+    return {
+        "views": len(records),
+        "thinking": thinking_count,
+        "camera_maps": "torch .pt" if use_torch else ".npy (torch is not installed)",
+    }

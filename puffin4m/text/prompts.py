@@ -1,0 +1,87 @@
+"""Prompt templates: one Jinja2 file per prompt in the repository's `prompts/` folder.
+
+The folder is found beside the package (`<checkout>/prompts`, for a checkout or an editable
+install); the environment variable `PUFFIN4M_PROMPTS`, or an explicit folder, points elsewhere,
+e.g. to try new wording without editing the checkout. Each template is versioned by the SHA-256
+of its file text (`Prompt.hash`, 12 hex digits), stored with every output made from it, so a
+change of wording is visible in the data and never mixes silently with the old one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+
+import jinja2
+from jinja2 import meta
+
+PROMPTS_ENV = "PUFFIN4M_PROMPTS"
+DEFAULT_DIR = Path(__file__).resolve().parents[1] / "prompts"
+SUFFIX = ".j2"
+
+_ENVIRONMENT = jinja2.Environment(
+    undefined=jinja2.StrictUndefined, autoescape=False, trim_blocks=True, lstrip_blocks=True
+)
+
+
+@dataclass(frozen=True)
+class Prompt:
+    """A loaded template: its name, source text, version hash and the variables it uses."""
+
+    name: str
+    source: str
+    hash: str
+    variables: frozenset[str]
+    template: jinja2.Template
+
+    def render(self, **values) -> str:
+        """The prompt text; every variable must be given, and only those."""
+        unknown = sorted(set(values) - self.variables)
+        if unknown:
+            raise TypeError(
+                f"prompt {self.name!r} has no variables {unknown}; it uses {sorted(self.variables)}"
+            )
+        return self.template.render(**values).strip()
+
+
+def prompts_dir(directory: str | Path | None = None) -> Path:
+    """The templates folder: `directory`, else $PUFFIN4M_PROMPTS, else <checkout>/prompts."""
+    return _folder(str(directory) if directory else None, os.environ.get(PROMPTS_ENV))
+
+
+@cache
+def _folder(directory: str | None, from_environment: str | None) -> Path:
+    folder = Path(directory or from_environment or DEFAULT_DIR)
+    if not folder.is_dir():
+        raise FileNotFoundError(
+            f"prompt templates folder {folder} not found: run from a checkout "
+            f"(editable install) or set {PROMPTS_ENV}"
+        )
+    return folder.resolve()
+
+
+def text_hash(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def load_prompt(name: str, directory: str | Path | None = None) -> Prompt:
+    """The template `<folder>/<name>.j2`."""
+    return _load(name, prompts_dir(directory))
+
+
+@cache
+def _load(name: str, folder: Path) -> Prompt:
+    path = folder / f"{name}{SUFFIX}"
+    if not path.is_file():
+        raise FileNotFoundError(f"no prompt template {path}; templates: {prompt_names(folder)}")
+    source = path.read_text(encoding="utf-8")
+    variables = frozenset(meta.find_undeclared_variables(_ENVIRONMENT.parse(source)))
+    return Prompt(name, source, text_hash(source), variables, _ENVIRONMENT.from_string(source))
+
+
+def prompt_names(directory: str | Path | None = None) -> list[str]:
+    """Names of all templates in the folder, sorted."""
+    return sorted(p.name[: -len(SUFFIX)] for p in prompts_dir(directory).glob(f"*{SUFFIX}"))

@@ -1,0 +1,166 @@
+"""The training texts of each Puffin task for one sample: its prompt and its answer.
+
+Pure functions of label rows (OUT/render/labels.parquet), a view's captions (pass name -> text,
+only the passes that succeeded: `stages.caption.load_captions`) and the prompt templates.
+Numbers are in the formats of docs/conventions.md (`texts`). A text that needs a caption the
+view does not have is None, and its task names the missing pass: nothing is invented.
+
+| task                   | image input  | prompt                                   | answer                  |
+|------------------------|--------------|------------------------------------------|-------------------------|
+| generation             |              | description + camera sentence            | the view (image)        |
+| understanding          | the view     | understanding.j2                         | description + camera    |
+| understanding_thinking | the view     | understanding_thinking.j2                | thinking answer         |
+| reasoning_merge        |              | merge instruction + description + camera | reasoning               |
+| world_exploration      | initial view | description (if any) + cross-view target | target view (image)     |
+| spatial_imagination    | initial view | instruction + cross-view target          | target description      |
+| photographic_guidance  | initial view | photographic_guidance.j2                 | camera + yaw/pitch turn |
+
+The description is the distilled caption, or the caption when no distilled one exists.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+from puffin4m.text import formats
+from puffin4m.text.prompts import load_prompt
+
+DESCRIPTION_PASSES = ("distill", "caption")  # first found is the scene description
+
+
+@dataclass(frozen=True)
+class TaskText:
+    """A task's prompt and answer for one sample, with the template they came from.
+
+    `answer` is None when the task's answer is an image, or when a caption it needs is
+    missing; `missing` names the caption passes whose absence left a text None, and `sources`
+    the caption passes it was made from."""
+
+    prompt: str | None
+    answer: str | None
+    template: str
+    template_hash: str
+    sources: tuple[str, ...] = ()
+    missing: tuple[str, ...] = ()
+
+
+def description(captions: Mapping[str, str]) -> tuple[str | None, tuple[str, ...]]:
+    """(scene description, (pass it came from,)), or (None, ()) without captions."""
+    for name in DESCRIPTION_PASSES:
+        if captions.get(name):
+            return captions[name], (name,)
+    return None, ()
+
+
+def _camera(label: Mapping) -> str:
+    return formats.camera_sentence(label["roll"], label["pitch"], label["vfov"])
+
+
+def _cross_view(initial: Mapping, target: Mapping) -> str:
+    return formats.cross_view_target(
+        target["roll"],
+        target["pitch"],
+        target["vfov"],
+        formats.yaw_deviation(initial["yaw"], target["yaw"]),
+    )
+
+
+def _task(
+    template: str,
+    variables: Mapping | None,
+    answer: str | None,
+    sources=(),
+    missing=(),
+    prompts: str | Path | None = None,
+) -> TaskText:
+    """Render a template (None variables: its input is missing, no prompt)."""
+    prompt = load_prompt(template, prompts)
+    text = None if variables is None else prompt.render(**variables)
+    return TaskText(text, answer, template, prompt.hash, tuple(sources), tuple(missing))
+
+
+def single_view_texts(
+    label: Mapping, captions: Mapping[str, str], prompts: str | Path | None = None
+) -> dict[str, TaskText]:
+    """Generation, understanding (base and thinking) and the text-to-text reasoning merge."""
+    camera = _camera(label)
+    scene, scene_source = description(captions)
+    reasoning = captions.get("reasoning")
+    no_scene = () if scene else ("caption",)
+    no_reasoning = () if reasoning else ("reasoning",)
+    with_scene = {"description": scene, "camera": camera} if scene else None
+    merged = bool(scene and reasoning)  # the merge needs both its input and its answer
+    thinking = (
+        formats.thinking_answer(reasoning, label["roll"], label["pitch"], label["vfov"])
+        if reasoning
+        else None
+    )
+    return {
+        "generation": _task("generation", with_scene, None, scene_source, no_scene, prompts),
+        "understanding": _task(
+            "understanding",
+            {},
+            f"{scene} {camera}" if scene else None,
+            scene_source,
+            no_scene,
+            prompts,
+        ),
+        "understanding_thinking": _task(
+            "understanding_thinking",
+            {},
+            thinking,
+            ("reasoning",) if reasoning else (),
+            no_reasoning,
+            prompts,
+        ),
+        "reasoning_merge": _task(
+            "reasoning_merge",
+            with_scene if merged else None,
+            reasoning if merged else None,
+            scene_source + (("reasoning",) if reasoning else ()),
+            no_scene + no_reasoning,
+            prompts,
+        ),
+    }
+
+
+def cross_view_texts(
+    initial: Mapping,
+    target: Mapping,
+    target_captions: Mapping[str, str],
+    prompts: str | Path | None = None,
+) -> dict[str, TaskText]:
+    """World exploration (cross-view generation) and spatial imagination for a pair of views of
+    one panorama; the target's captions describe the view to imagine."""
+    camera = _cross_view(initial, target)
+    scene, scene_source = description(target_captions)
+    no_scene = () if scene else ("caption",)
+    return {
+        "world_exploration": _task(
+            "cross_view_generation",
+            {"description": scene, "camera": camera},
+            None,
+            scene_source,
+            no_scene,
+            prompts,
+        ),
+        "spatial_imagination": _task(
+            "spatial_imagination", {"camera": camera}, scene, scene_source, no_scene, prompts
+        ),
+    }
+
+
+def photography_texts(
+    initial: Mapping, best: Mapping, prompts: str | Path | None = None
+) -> dict[str, TaskText]:
+    """Photographic guidance: from the initial view, the yaw and pitch turn to the best view."""
+    answer = formats.guidance_answer(
+        initial["roll"],
+        initial["pitch"],
+        initial["vfov"],
+        yaw_change=formats.yaw_offset(initial["yaw"], best["yaw"]),
+        pitch_change=best["pitch"] - initial["pitch"],
+    )
+    return {"photographic_guidance": _task("photographic_guidance", {}, answer, prompts=prompts)}
