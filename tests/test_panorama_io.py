@@ -432,3 +432,14 @@ def test_file_sha256_streams_large_files(tmp_path):
     (tmp_path / "empty").touch()
     assert file_sha256(tmp_path / "blob") == hashlib.sha256(data).hexdigest()
     assert file_sha256(tmp_path / "empty") == hashlib.sha256(b"").hexdigest()
+
+
+@pytest.mark.parametrize("ext", [".exr", ".tif"])
+def test_written_images_carry_no_timestamp(tmp_path, ext):
+    """The same pixels give the same bytes: no write-time date in the header, so the demo
+    panoramas (and every image the tool writes) are reproducible byte for byte."""
+    import OpenImageIO as oiio
+
+    path = tmp_path / f"image{ext}"
+    write_image(path, np.full((4, 8, 3), 0.5, np.float32))
+    assert oiio.ImageInput.open(str(path)).spec().getattribute("DateTime") is None

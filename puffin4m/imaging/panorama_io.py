@@ -356,6 +356,7 @@ def write_image(path: str | os.PathLike, array: np.ndarray, quality: int = 95) -
     if channels == 1:
         spec.channelnames = ("Y",)
     spec.attribute("oiio:UnassociatedAlpha", 1)  # write alpha images as given
+    spec.attribute("DateTime", "")  # no write-time date: the same pixels give the same bytes
     if out.format_name() in _QUALITY_FORMATS:
         spec.attribute("Compression", f"{out.format_name()}:{quality}")
     with atomic_path(path) as tmp:
