@@ -29,9 +29,10 @@ import psutil
 
 from puffin4m.engine import tables
 from puffin4m.engine.config import CaptionConfig, PipelineConfig
+from puffin4m.engine.stage import AnswerSource
 from puffin4m.geometry.terms import photographic_terms
 from puffin4m.imaging.panorama_io import encode_jpeg, read_panorama
-from puffin4m.stages import caption
+from puffin4m.pipeline import run_stage
 
 from .common import CACHE_DIR, median, table, verdict
 from .panoramas import bench_panorama
@@ -120,9 +121,8 @@ def _trial(render_folder: Path, server: subprocess.Popen, url: str, concurrency:
         )
         server_cpu = _cpu_seconds(server_process)
         wall, cpu = time.perf_counter(), time.process_time()
-        stats = caption.run(
-            out, config, dict.fromkeys(("caption", "distill", "reasoning"), "m"), endpoint=url
-        )
+        models = dict.fromkeys(("caption", "distill", "reasoning"), "m")
+        stats = run_stage("caption", out, config, answers=AnswerSource(models, endpoint=url))
         wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
         server_cpu = _cpu_seconds(server_process) - server_cpu
     sent = stats["requests_sent"]

@@ -30,7 +30,7 @@ def _cli(*args: object) -> float:
 def _synthetic_panoramas(folder: Path, count: int, width: int = 1024) -> Path:
     """count synthetic rooms and outdoor scenes (JPEGs, width x width/2)."""
     code = (
-        "import sys; from pathlib import Path; from puffin4m import synth; "
+        "import sys; from pathlib import Path; from puffin4m.imaging import synth; "
         "from puffin4m.imaging.panorama_io import write_image\n"
         "folder, count, width = Path(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])\n"
         "for i in range(count):\n"
@@ -80,14 +80,14 @@ def throughput(work: Path, quick: bool) -> dict:
 def shard_writing(work: Path) -> dict:
     """The shards stage (planning, json, tar, indexes) against `tar` writing the same members."""
     from puffin4m.engine.config import load_config
-    from puffin4m.stages import shards
+    from puffin4m.pipeline import run_stage
 
     panoramas = _synthetic_panoramas(work / "shard-input", 12, width=2048)
     out = work / "shard-run"
     _cli("run", "--pano-dir", panoramas, "--out", out, "--config", RECIPE)
     shutil.rmtree(out / "shards")
     start = time.perf_counter()
-    shards.run(out, load_config(RECIPE))
+    run_stage("shards", out, load_config(RECIPE))
     ours = time.perf_counter() - start
     members = work / "members"
     members.mkdir()

@@ -16,10 +16,13 @@ from click.testing import CliRunner
 from puffin4m.cli import main
 from puffin4m.engine import tables
 from puffin4m.engine.config import CaptionConfig, PipelineConfig, RenderConfig, RunConfig
+from puffin4m.engine.layout import GUIDANCE_COLUMNS, Layout
+from puffin4m.engine.stage import AnswerSource, Inputs
 from puffin4m.geometry.terms import load_vocabulary
 from puffin4m.imaging import synth
 from puffin4m.imaging.panorama_io import write_image
-from puffin4m.stages import aesthetic, ingest, render
+from puffin4m.pipeline import run_stage
+from puffin4m.stages import aesthetic
 from puffin4m.stages.aesthetic import OFFLINE_SCORER, preference_order, vote
 from puffin4m.text import formats
 from puffin4m.text.passes import CRITERIA, PASSES, judge, parse_score
@@ -56,14 +59,14 @@ def rendered(tmp_path_factory):
     for seed in (1, 2):
         write_image(panoramas / f"room{seed}.jpg", synth.to_srgb8(synth.room(512, seed)))
     out = tmp_path_factory.mktemp("out")
-    ingest.run(panoramas, out, CONFIG)
-    render.run(out, CONFIG)
+    run_stage("ingest", out, CONFIG, inputs=Inputs(pano_dir=panoramas))
+    run_stage("render", out, CONFIG)
     return out
 
 
 def fresh_copy(rendered, tmp_path):
     """A copy of the rendered output to run the aesthetic stage in."""
-    shutil.copytree(render.stage_dir(rendered), render.stage_dir(tmp_path))
+    shutil.copytree(Layout(rendered).render_dir, Layout(tmp_path).render_dir)
     return tmp_path
 
 
@@ -358,14 +361,14 @@ def test_the_offline_statistics_follow_their_descriptions():
 
 def test_the_offline_scorer_is_deterministic_and_named_in_every_label(rendered, tmp_path):
     out = fresh_copy(rendered, tmp_path)
-    first = aesthetic.run(out, CONFIG)
-    scores, labels = read(aesthetic.scores_path(out)), read(aesthetic.labels_path(out))
+    first = run_stage("aesthetic", out, CONFIG)
+    scores, labels = read(Layout(out).aesthetic_scores), read(Layout(out).aesthetic_labels)
     assert first["groups"] == {"ok": 4} and first["scores"] == {"ok": 4 * 5 * len(CRITERIA)}
     assert {row["scorer"] for row in scores + labels} == {OFFLINE_SCORER}
     assert all(row["via"] == "offline" and 1 <= row["score"] <= 10 for row in scores)
-    aesthetic.run(out, CONFIG)
-    assert read(aesthetic.scores_path(out)) == scores
-    assert read(aesthetic.labels_path(out)) == labels
+    run_stage("aesthetic", out, CONFIG)
+    assert read(Layout(out).aesthetic_scores) == scores
+    assert read(Layout(out).aesthetic_labels) == labels
 
 
 # ---- end to end with the local server --------------------------------------------------------
@@ -373,9 +376,9 @@ def test_the_offline_scorer_is_deterministic_and_named_in_every_label(rendered, 
 
 def check_labels(out, scorer: str) -> list[dict]:
     """Every ok label against the stored cameras and its own answer; returns the labels."""
-    views = {row["view_id"]: row for row in read(render.stage_dir(out) / "photography.parquet")}
+    views = {row["view_id"]: row for row in read(Layout(out).render_table("photography"))}
     groups = {row["group_id"] for row in views.values()}
-    labels = read(aesthetic.labels_path(out))
+    labels = read(Layout(out).aesthetic_labels)
     assert sorted(label["group_id"] for label in labels) == sorted(groups)
     for label in labels:
         assert label["scorer"] == scorer
@@ -399,22 +402,23 @@ def check_labels(out, scorer: str) -> list[dict]:
 def test_online_scores_label_every_group_and_a_rerun_asks_nothing(rendered, tmp_path):
     out = fresh_copy(rendered, tmp_path)
     with ChatServer() as server:
-        first = aesthetic.run(out, CONFIG, endpoint=server.url, model=MODEL)
-        second = aesthetic.run(out, CONFIG, endpoint=server.url, model=MODEL)
+        answers = AnswerSource(models={"aesthetic": MODEL}, endpoint=server.url)
+        first = run_stage("aesthetic", out, CONFIG, answers=answers)
+        second = run_stage("aesthetic", out, CONFIG, answers=answers)
     views = 4 * 5
     assert first["requests_sent"] == views * len(CRITERIA) and second["requests_sent"] == 0
     assert first["groups"] == second["groups"] == {"ok": 4}
     labels = check_labels(out, MODEL)
-    scores = read(aesthetic.scores_path(out))
+    scores = read(Layout(out).aesthetic_scores)
     assert all(
         row["via"] == "online"
         and row["template"] == f"aesthetic_{row['criterion']}"
         and row["raw_answer"] == str(row["score"])
         for row in scores
     )
-    rows = aesthetic.guidance_rows(out)
+    rows = Layout(out).guidance_rows()
     assert [row["group_id"] for row in rows] == [label["group_id"] for label in labels]
-    assert set(rows[0]) == set(aesthetic.GUIDANCE_COLUMNS)
+    assert set(rows[0]) == set(GUIDANCE_COLUMNS)
     assert all(
         row["file"].endswith("_00.jpg") and row["template"] == "photographic_guidance"
         for row in rows
@@ -425,12 +429,17 @@ def test_answers_without_a_score_are_retried_then_their_criterion_abstains(rende
     out = fresh_copy(rendered, tmp_path)
     plan = FaultPlan(scenarios=((None,), (None,), ("no_score", None), ("no_score",)))
     with ChatServer(faults=plan) as server:
-        aesthetic.run(out, CONFIG, endpoint=server.url, model=MODEL)
+        run_stage(
+            "aesthetic",
+            out,
+            CONFIG,
+            answers=AnswerSource(models={"aesthetic": MODEL}, endpoint=server.url),
+        )
         scenario = {
             row["request_key"]: plan.scenario_of(row["request_key"])
-            for row in read(aesthetic.scores_path(out))
+            for row in read(Layout(out).aesthetic_scores)
         }
-    scores = read(aesthetic.scores_path(out))
+    scores = read(Layout(out).aesthetic_scores)
     for row in scores:
         if scenario[row["request_key"]] == ("no_score",):
             assert row["status"] == "failed" and "no single integer score" in row["reason"]
@@ -453,12 +462,22 @@ def test_answers_without_a_score_are_retried_then_their_criterion_abstains(rende
 def test_batch_export_then_import_gives_the_online_labels(rendered, tmp_path):
     online = fresh_copy(rendered, tmp_path / "online")
     with ChatServer() as server:
-        aesthetic.run(online, CONFIG, endpoint=server.url, model=MODEL)
+        run_stage(
+            "aesthetic",
+            online,
+            CONFIG,
+            answers=AnswerSource(models={"aesthetic": MODEL}, endpoint=server.url),
+        )
     out = fresh_copy(rendered, tmp_path / "batch")
     requests = tmp_path / "requests.jsonl"
-    exported = aesthetic.run(out, CONFIG, model=MODEL, export_batch=requests)
+    exported = run_stage(
+        "aesthetic",
+        out,
+        CONFIG,
+        answers=AnswerSource(models={"aesthetic": MODEL}, export_batch=requests),
+    )
     assert exported["exported"] == 4 * 5 * len(CRITERIA) and exported["groups"] == {"pending": 4}
-    assert aesthetic.guidance_rows(out) == []
+    assert Layout(out).guidance_rows() == []
     results = tmp_path / "results.jsonl"
     with requests.open() as lines, results.open("w") as answers:
         for line in map(json.loads, lines):
@@ -469,10 +488,15 @@ def test_batch_export_then_import_gives_the_online_labels(rendered, tmp_path):
                 )
                 + "\n"
             )
-    imported = aesthetic.run(out, CONFIG, model=MODEL, import_batch=results)
+    imported = run_stage(
+        "aesthetic",
+        out,
+        CONFIG,
+        answers=AnswerSource(models={"aesthetic": MODEL}, import_batch=results),
+    )
     assert imported["import"]["unknown_ids"] == 0 and imported["groups"] == {"ok": 4}
-    assert aesthetic.guidance_rows(out) == aesthetic.guidance_rows(online)
-    assert {row["via"] for row in read(aesthetic.scores_path(out))} == {"batch"}
+    assert Layout(out).guidance_rows() == Layout(online).guidance_rows()
+    assert {row["via"] for row in read(Layout(out).aesthetic_scores)} == {"batch"}
 
 
 def test_the_command_line(rendered, tmp_path):
@@ -508,14 +532,19 @@ def test_end_to_end_on_the_shared_panoramas(shared_panoramas, tmp_path):
         ),
     )
     out = tmp_path / "out"
-    ingest.run(picked, out, config)
-    render.run(out, config)
-    groups = len({row["group_id"] for row in read(render.stage_dir(out) / "photography.parquet")})
+    run_stage("ingest", out, config, inputs=Inputs(pano_dir=picked))
+    run_stage("render", out, config)
+    groups = len({row["group_id"] for row in read(Layout(out).render_table("photography"))})
     assert groups >= 1
     with ChatServer() as server:
-        summary = aesthetic.run(out, config, endpoint=server.url, model=MODEL)
+        summary = run_stage(
+            "aesthetic",
+            out,
+            config,
+            answers=AnswerSource(models={"aesthetic": MODEL}, endpoint=server.url),
+        )
     assert summary["groups"] == {"ok": groups}
     check_labels(out, MODEL)
-    assert len(aesthetic.guidance_rows(out)) == groups
-    assert aesthetic.run(out, config)["groups"] == {"ok": groups}
+    assert len(Layout(out).guidance_rows()) == groups
+    assert run_stage("aesthetic", out, config)["groups"] == {"ok": groups}
     check_labels(out, OFFLINE_SCORER)

@@ -1,6 +1,7 @@
 """Gravity alignment: the geometry against the conventions, accuracy on tilted synthetic and real
 panoramas, scenes without structure, and the stage (table, policy, resumability, upright copies)."""
 
+import dataclasses
 import json
 import math
 
@@ -10,14 +11,19 @@ from click.testing import CliRunner
 
 from puffin4m.engine import tables
 from puffin4m.engine.config import AlignConfig, PipelineConfig, RunConfig, load_config
+from puffin4m.engine.layout import Layout
+from puffin4m.engine.stage import Inputs
 from puffin4m.geometry.camera import WORLD_UP, Camera, camera_to_world, gravity_in_camera
 from puffin4m.imaging import alignment, synth
 from puffin4m.imaging.panorama_io import read_panorama, write_image
+from puffin4m.pipeline import run_stage
 from puffin4m.stages import align as align_stage
-from puffin4m.stages import ingest
 
 DEG = math.pi / 180.0
 CONFIG = PipelineConfig(pipeline=RunConfig(chunk_digits=1))
+WRITE_ALIGNED = dataclasses.replace(
+    CONFIG, align=dataclasses.replace(CONFIG.align, write_aligned=True)
+)
 
 
 def angle_deg(a, b) -> float:
@@ -136,13 +142,13 @@ def aligned_out(tmp_path_factory):
     write_image(folder / "fog.png", np.full((256, 512, 3), 200, np.uint8))
     (folder / "broken.jpg").write_bytes(b"not a picture")
     out = tmp_path_factory.mktemp("out")
-    ingest.run(folder, out, CONFIG)
-    summary = align_stage.run(out, CONFIG)
+    run_stage("ingest", out, CONFIG, inputs=Inputs(folder))
+    summary = run_stage("align", out, CONFIG)
     return out, summary
 
 
 def rows_by_file(out):
-    rows = tables.read_table(align_stage.table_path(out)).to_pylist()
+    rows = tables.read_table(Layout(out).alignments_table).to_pylist()
     return rows, {row["path"].rsplit("/", 1)[-1]: row for row in rows}
 
 
@@ -165,34 +171,36 @@ def test_alignment_table(aligned_out):
 def test_rotations_follow_the_policy(aligned_out):
     out, _ = aligned_out
     _, by_file = rows_by_file(out)
-    keep, skip = align_stage.rotations(out, "keep"), align_stage.rotations(out, "skip")
+    keep, skip = Layout(out).rotations("keep"), Layout(out).rotations("skip")
     assert set(keep) == {r["pano_id"] for r in by_file.values()}
     assert set(skip) == {by_file[name]["pano_id"] for name in ("room.jpg", "street.png")}
     np.testing.assert_array_equal(keep[by_file["fog.png"]["pano_id"]], np.eye(3))
     room_id = by_file["room.jpg"]["pano_id"]
     np.testing.assert_allclose(skip[room_id], np.reshape(by_file["room.jpg"]["rotation"], (3, 3)))
     with pytest.raises(FileNotFoundError):
-        align_stage.rotations(out / "nothing", "keep")
+        Layout(out / "nothing").rotations("keep")
 
 
 def test_a_second_run_does_nothing_and_a_lost_chunk_is_redone(aligned_out):
     out, _ = aligned_out
-    before = tables.read_table(align_stage.table_path(out))
-    assert align_stage.run(out, CONFIG)["chunks_run"] == 0
-    chunk = sorted(align_stage.chunks_dir(out).iterdir())[0]
+    before = tables.read_table(Layout(out).alignments_table)
+    assert run_stage("align", out, CONFIG)["chunks_run"] == 0
+    chunk = sorted(Layout(out).chunks_dir("align").iterdir())[0]
     (chunk / "manifest.json").unlink()  # as if the run had been killed while writing it
-    assert align_stage.run(out, CONFIG)["chunks_run"] == 1
-    assert tables.read_table(align_stage.table_path(out)).equals(before)
+    assert run_stage("align", out, CONFIG)["chunks_run"] == 1
+    assert tables.read_table(Layout(out).alignments_table).equals(before)
 
 
 def test_write_aligned_redoes_chunks_without_upright_copies(aligned_out):
     out, _ = aligned_out
-    summary = align_stage.run(out, CONFIG, write_aligned=True)
+    summary = run_stage("align", out, WRITE_ALIGNED)
     assert summary["aligned_files"] == 3  # "keep": the featureless one too, as captured
     _, by_file = rows_by_file(out)
-    upright = read_panorama(align_stage.stage_dir(out) / by_file["room.jpg"]["aligned_file"]).rgb
+    upright = read_panorama(
+        Layout(out).stage_dir("align") / by_file["room.jpg"]["aligned_file"]
+    ).rgb
     assert math.degrees(alignment.estimate_gravity(upright).tilt) < 0.2
-    assert align_stage.run(out, CONFIG, write_aligned=True)["chunks_run"] == 0
+    assert run_stage("align", out, WRITE_ALIGNED)["chunks_run"] == 0
 
 
 def test_config_section():

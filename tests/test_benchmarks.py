@@ -15,12 +15,13 @@ from test_split import scene
 from puffin4m.benchmarks import build
 from puffin4m.engine import tables
 from puffin4m.engine.config import PipelineConfig, RenderConfig, SplitConfig
+from puffin4m.engine.layout import Layout
+from puffin4m.engine.stage import Inputs
 from puffin4m.geometry.camera import Camera
 from puffin4m.geometry.perspective_fields import camera_map
 from puffin4m.geometry.terms import load_vocabulary
 from puffin4m.imaging.panorama_io import mask_path_for, write_image
-from puffin4m.stages import caption, ingest, render
-from puffin4m.stages import split as split_stage
+from puffin4m.pipeline import run_stage
 from puffin4m.text import formats
 
 CONFIG = PipelineConfig(
@@ -48,8 +49,8 @@ def make_out(
     meta = folder / "meta.csv"
     meta.write_text("file,scene\n" + "".join(f"{name},{kind}\n" for name, kind in rows))
     out = folder / "out"
-    ingest.run(panos, out, config, meta=meta)
-    split_stage.run(out, config)
+    run_stage("ingest", out, config, inputs=Inputs(pano_dir=panos, meta=meta))
+    run_stage("split", out, config)
     return out
 
 
@@ -133,9 +134,9 @@ def test_und_fills_every_cell_from_heldout_panoramas_only(out, und):
 
 def test_no_benchmark_panorama_or_near_duplicate_is_trained_on(out, und):
     used = {s["pano_id"] for s in json.loads((und / "benchmark.json").read_text())["samples"]}
-    heldout, train = split_stage.heldout_ids(out), split_stage.train_ids(out)
+    heldout, train = Layout(out).heldout_ids(), Layout(out).train_ids()
     assert used and used <= heldout and not used & train
-    split_rows = tables.read_table(split_stage.table_path(out)).to_pylist()
+    split_rows = tables.read_table(Layout(out).split_table).to_pylist()
     group_of = {r["pano_id"]: r["group"] for r in split_rows}
     used_groups = {group_of[p] for p in used}
     assert not {p for p in train if group_of[p] in used_groups}
@@ -143,7 +144,7 @@ def test_no_benchmark_panorama_or_near_duplicate_is_trained_on(out, und):
 
 
 def test_samples_are_balanced_over_scene_types(out, und):
-    scene_of = build.heldout_scenes(out)
+    scene_of = build.heldout_scenes(Layout(out))
     samples = json.loads((und / "benchmark.json").read_text())["samples"]
     counts = Counter(scene_of[s["pano_id"]] for s in samples)
     assert set(counts) == {"indoor", "outdoor"} and abs(counts["indoor"] - counts["outdoor"]) <= 1
@@ -200,10 +201,10 @@ def test_gen_uses_a_caption_of_an_overlapping_rendered_view(out, tmp_path):
         "yaw": first["yaw"] + math.pi,
     }
     tables.write_table(
-        render.stage_dir(out) / "labels.parquet", [looking_along, looking_away], tables.LABELS
+        Layout(out).render_table("labels"), [looking_along, looking_away], tables.LABELS
     )
     tables.write_table(
-        caption.table_path(out),
+        Layout(out).captions_table,
         [
             {
                 "view_id": looking_along["view_id"],
@@ -229,8 +230,8 @@ def test_gen_uses_a_caption_of_an_overlapping_rendered_view(out, tmp_path):
     try:
         build.build(out, dest, "gen", 20, CONFIG)
     finally:
-        caption.table_path(out).unlink()
-        (render.stage_dir(out) / "labels.parquet").unlink()
+        Layout(out).captions_table.unlink()
+        Layout(out).render_table("labels").unlink()
     document = json.loads((dest / "caption" / "caption_src" / "0000.json").read_text())
     sentence = formats.camera_sentence(*(float(rows[0][k]) for k in ("roll", "pitch", "vfov")))
     assert document["caption"] == f"A quiet lake. {sentence}"
@@ -249,11 +250,11 @@ def test_nearest_caption_needs_the_view_axis_inside_the_field_of_view():
 
 def test_shortfall_without_heldout_panoramas(out, tmp_path):
     config = dataclasses.replace(CONFIG, split=SplitConfig(heldout_fraction=0.0))
-    split_stage.run(out, config)
+    run_stage("split", out, config)
     try:
         summary = build.build(out, tmp_path / "empty", "und", 100, config)
     finally:
-        split_stage.run(out, CONFIG)
+        run_stage("split", out, CONFIG)
     report = json.loads((tmp_path / "empty" / "benchmark.json").read_text())
     assert summary["shortfall"] == 100 and summary["cells_short"] == 100
     assert report["failures"] == ["no held-out panoramas: raise split.heldout_fraction"]
@@ -274,12 +275,10 @@ def test_benchmark_crops_are_rendered_through_the_alignment(out, tmp_path, monke
     """Like the render stage, the builders sample each panorama through its R_align."""
     import shutil
 
-    from puffin4m.stages import align
-
     aligned = tmp_path / "aligned"
     shutil.copytree(out, aligned)
-    align.run(aligned, CONFIG)
-    expected = align.rotations(aligned, CONFIG.align.policy)
+    run_stage("align", aligned, CONFIG)
+    expected = Layout(aligned).rotations(CONFIG.align.policy)
     used = []
     original = build.render_views
     monkeypatch.setattr(

@@ -19,9 +19,11 @@ import pytest
 
 from puffin4m.engine import tables
 from puffin4m.engine.config import CaptionConfig, PipelineConfig
+from puffin4m.engine.layout import Layout
+from puffin4m.engine.stage import AnswerSource
 from puffin4m.geometry.terms import photographic_terms
 from puffin4m.imaging.panorama_io import encode_jpeg
-from puffin4m.stages import caption
+from puffin4m.pipeline import run_stage
 from puffin4m.vlm.cache import ResponseCache
 from puffin4m.vlm.client import EndpointError, RetryPolicy, retry_after_seconds
 from puffin4m.vlm.requests import canonical_json, chat_body, chat_data, image_data_url, request_key
@@ -92,14 +94,16 @@ def config(**caption_settings) -> PipelineConfig:
 
 
 def captions_table(out: Path) -> list[dict]:
-    return pq.read_table(caption.table_path(out)).to_pylist()
+    return pq.read_table(Layout(out).captions_table).to_pylist()
 
 
 def test_every_view_is_captioned_exactly_once_or_failed_with_a_reason(tmp_path):
     make_views(tmp_path, 24)
     plan = FaultPlan(scenarios=SCENARIOS)
     with ChatServer(faults=plan, slow_s=1.5) as server:
-        stats = caption.run(tmp_path, config(), MODELS, endpoint=server.url)
+        stats = run_stage(
+            "caption", tmp_path, config(), answers=AnswerSource(models=MODELS, endpoint=server.url)
+        )
         rows = captions_table(tmp_path)
         assert len(rows) == 24 * 3 and {r["pass"] for r in rows} == set(MODELS)
         met = {plan.scenario_of(r["request_key"]) for r in rows if r["request_key"]}
@@ -130,7 +134,9 @@ def test_every_view_is_captioned_exactly_once_or_failed_with_a_reason(tmp_path):
         assert stats["passes"]["caption"]["ok"] + stats["passes"]["caption"]["failed"] == 24
         # a rerun asks again only what met nothing but errors
         before = len(server.log)
-        again = caption.run(tmp_path, config(), MODELS, endpoint=server.url)
+        again = run_stage(
+            "caption", tmp_path, config(), answers=AnswerSource(models=MODELS, endpoint=server.url)
+        )
         asked = {s.key for s in server.log[before:]}
         assert asked and all(plan.scenario_of(k) == ("server_error",) for k in asked)
         assert again["passes"]["reasoning"]["ok"] == stats["passes"]["reasoning"]["ok"]
@@ -144,7 +150,12 @@ def test_identical_requests_share_one_answer(tmp_path):
     labels = [dict(rows[0], view_id=r["view_id"], file=r["file"]) for r in rows]
     tables.write_table(tmp_path / "render" / "labels.parquet", labels, tables.LABELS)
     with ChatServer() as server:
-        caption.run(tmp_path, config(), MODELS, ["caption"], endpoint=server.url)
+        run_stage(
+            "caption",
+            tmp_path,
+            config(passes=("caption",)),
+            answers=AnswerSource(models=MODELS, endpoint=server.url),
+        )
         assert len(server.log) == 1
     assert {r["text"] for r in captions_table(tmp_path)} == {captions_table(tmp_path)[0]["text"]}
 
@@ -152,10 +163,11 @@ def test_identical_requests_share_one_answer(tmp_path):
 RUN_STAGE = """
 import sys
 from puffin4m.engine.config import CaptionConfig, PipelineConfig
-from puffin4m.stages import caption
+from puffin4m.engine.stage import AnswerSource
+from puffin4m.pipeline import run_stage
 config = PipelineConfig(caption=CaptionConfig(concurrency=3))
-caption.run(sys.argv[1], config, dict.fromkeys(("caption", "distill", "reasoning"), "m"),
-            endpoint=sys.argv[2])
+models = dict.fromkeys(("caption", "distill", "reasoning"), "m")
+run_stage("caption", sys.argv[1], config, answers=AnswerSource(models=models, endpoint=sys.argv[2]))
 """
 
 
@@ -164,7 +176,7 @@ def test_a_killed_run_resumes_without_asking_again(tmp_path):
     with ChatServer(latency_s=0.05) as server:
         command = [sys.executable, "-c", RUN_STAGE, str(tmp_path), server.url]
         first = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        cache_file = caption.cache_path(tmp_path)
+        cache_file = Layout(tmp_path).caption_cache
         deadline = time.time() + 30
         while time.time() < deadline and (
             not cache_file.exists() or cache_file.read_text().count("\n") < 25
@@ -174,7 +186,7 @@ def test_a_killed_run_resumes_without_asking_again(tmp_path):
         first.wait()
         with ResponseCache(cache_file) as cache:
             answered = {k for k, r in cache.records.items() if r["status"] == "ok"}
-        assert 25 <= len(answered) < 90 and not caption.table_path(tmp_path).exists()
+        assert 25 <= len(answered) < 90 and not Layout(tmp_path).captions_table.exists()
         restart = time.time()
         subprocess.run(command, check=True, capture_output=True)
         asked_again = {s.key for s in server.log if s.time >= restart}
@@ -225,11 +237,14 @@ def test_batch_round_trip_with_failed_and_unknown_lines(tmp_path):
     make_views(tmp_path, 6)
     requests, results = tmp_path / "requests.jsonl", tmp_path / "results.jsonl"
     run = dict(export_batch=requests)
-    exported = caption.run(tmp_path, config(), MODELS, ["caption", "distill"], **run)
+    both, first = config(passes=("caption", "distill")), config(passes=("caption",))
+    exported = run_stage("caption", tmp_path, both, answers=AnswerSource(models=MODELS, **run))
     assert exported["exported"] == 6  # distill waits for the captions
     assert exported["passes"]["distill"]["pending"] == 6
     answer_batch(requests, results, failing)
-    report = caption.run(tmp_path, config(), MODELS, ["caption", "distill"], import_batch=results)
+    report = run_stage(
+        "caption", tmp_path, both, answers=AnswerSource(models=MODELS, import_batch=results)
+    )
     assert report["import"]["malformed_lines"] == [4]
     assert report["import"]["unknown_ids"] == 1
     rows = {(r["view_id"], r["pass"]): r for r in captions_table(tmp_path)}
@@ -245,16 +260,24 @@ def test_batch_round_trip_with_failed_and_unknown_lines(tmp_path):
     )
     # the second export: the distillation of the one caption that is ok, the two captions
     # that were never answered; failed ones only when asked to retry them
-    caption.run(tmp_path, config(), MODELS, ["caption", "distill"], export_batch=requests)
+    run_stage("caption", tmp_path, both, answers=AnswerSource(models=MODELS, export_batch=requests))
     assert sorted(
         json.loads(t)["custom_id"].split(":")[0] + ":" + json.loads(t)["custom_id"].split(":")[1]
         for t in requests.read_text().splitlines()
     ) == sorted([f"caption:{views[3]}", f"caption:{views[5]}", f"distill:{views[4]}"])
-    caption.run(tmp_path, config(), MODELS, ["caption"], export_batch=requests, retry_failed=True)
+    run_stage(
+        "caption",
+        tmp_path,
+        first,
+        answers=AnswerSource(models=MODELS, export_batch=requests),
+        retry_failed=True,
+    )
     assert len(requests.read_text().splitlines()) == 5
     answer_batch(requests, results)
-    caption.run(tmp_path, config(), MODELS, ["caption"], import_batch=results)
-    again = caption.run(tmp_path, config(), MODELS, ["caption"], import_batch=results)
+    run_stage("caption", tmp_path, first, answers=AnswerSource(models=MODELS, import_batch=results))
+    again = run_stage(
+        "caption", tmp_path, first, answers=AnswerSource(models=MODELS, import_batch=results)
+    )
     assert again["import"]["already_settled"] == 5
     rows = {(r["view_id"], r["pass"]): r for r in captions_table(tmp_path)}
     assert all(rows[v, "caption"]["status"] == "ok" for v in views)
@@ -266,11 +289,24 @@ def test_online_and_batch_answers_agree(tmp_path):
     online, offline = tmp_path / "online", tmp_path / "batch"
     make_views(online, 3)
     make_views(offline, 3)
+    reasoning = config(passes=("reasoning",))
     with ChatServer() as server:
-        caption.run(online, config(), MODELS, ["reasoning"], endpoint=server.url)
-    caption.run(offline, config(), MODELS, ["reasoning"], export_batch=offline / "in.jsonl")
+        run_stage(
+            "caption", online, reasoning, answers=AnswerSource(models=MODELS, endpoint=server.url)
+        )
+    run_stage(
+        "caption",
+        offline,
+        reasoning,
+        answers=AnswerSource(models=MODELS, export_batch=offline / "in.jsonl"),
+    )
     answer_batch(offline / "in.jsonl", offline / "out.jsonl")
-    caption.run(offline, config(), MODELS, ["reasoning"], import_batch=offline / "out.jsonl")
+    run_stage(
+        "caption",
+        offline,
+        reasoning,
+        answers=AnswerSource(models=MODELS, import_batch=offline / "out.jsonl"),
+    )
     texts = [
         [(r["text"], r["request_key"]) for r in captions_table(out)] for out in (online, offline)
     ]
@@ -281,17 +317,30 @@ def test_missing_crops_and_wrong_endpoints(tmp_path):
     rows = make_views(tmp_path, 2)
     (tmp_path / "render" / rows[0]["file"]).unlink()
     with ChatServer() as server:
-        stats = caption.run(tmp_path, config(), MODELS, ["caption"], endpoint=server.url)
+        stats = run_stage(
+            "caption",
+            tmp_path,
+            config(passes=("caption",)),
+            answers=AnswerSource(models=MODELS, endpoint=server.url),
+        )
     assert stats["passes"]["caption"]["ok"] == 1
     assert "cannot read the crop" in captions_table(tmp_path)[0]["reason"]
     with ChatServer() as server, pytest.raises(EndpointError, match="404"):
-        caption.run(
-            tmp_path, config(), MODELS, ["reasoning"], endpoint=server.url.replace("/v1", "/v2")
+        run_stage(
+            "caption",
+            tmp_path,
+            config(passes=("reasoning",)),
+            answers=AnswerSource(models=MODELS, endpoint=server.url.replace("/v1", "/v2")),
         )
     with pytest.raises(ValueError, match="exactly one"):
-        caption.run(tmp_path, config(), MODELS)
+        run_stage("caption", tmp_path, config(), answers=AnswerSource(models=MODELS))
     with pytest.raises(ValueError, match="no model"):
-        caption.run(tmp_path, config(), {"distill": "m"}, ["distill"], export_batch="x.jsonl")
+        run_stage(
+            "caption",
+            tmp_path,
+            config(passes=("distill",)),
+            answers=AnswerSource(models={"distill": "m"}, export_batch=Path("x.jsonl")),
+        )
 
 
 def test_the_command_line(tmp_path, monkeypatch):
@@ -326,11 +375,16 @@ def test_the_command_line(tmp_path, monkeypatch):
 
 
 def test_load_captions_gives_the_ok_texts(tmp_path):
-    assert caption.load_captions(tmp_path) == {}
+    assert Layout(tmp_path).captions() == {}
     rows = make_views(tmp_path, 2)
     with ChatServer(faults=FaultPlan(rate=1.0, kinds=("missing_term",))) as server:
-        caption.run(tmp_path, config(max_attempts=1), MODELS, endpoint=server.url)
-    found = caption.load_captions(tmp_path)
+        run_stage(
+            "caption",
+            tmp_path,
+            config(max_attempts=1),
+            answers=AnswerSource(models=MODELS, endpoint=server.url),
+        )
+    found = Layout(tmp_path).captions()
     assert set(found) == {r["view_id"] for r in rows}
     assert all(set(texts) == {"caption", "distill"} for texts in found.values())
 

@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 
 from puffin4m.engine.config import PipelineConfig, RenderConfig, RunConfig
+from puffin4m.engine.stage import Inputs
 from puffin4m.engine.tables import read_table
 from puffin4m.geometry.sampling import sample_cross_view, sample_photography
 from puffin4m.imaging import synth
 from puffin4m.imaging.panorama_io import write_image
-from puffin4m.stages import ingest, render
+from puffin4m.pipeline import run_stage
 from puffin4m.text import formats
 
 CONFIG = PipelineConfig(
@@ -33,8 +34,8 @@ def out(tmp_path_factory):
     for seed in range(3):
         write_image(folder / f"room_{seed}.jpg", synth.to_srgb8(synth.room(256, seed)))
     out = tmp_path_factory.mktemp("out")
-    ingest.run(folder, out, CONFIG)
-    render.run(out, CONFIG)
+    run_stage("ingest", out, CONFIG, inputs=Inputs(folder))
+    run_stage("render", out, CONFIG)
     return out
 
 

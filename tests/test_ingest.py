@@ -5,8 +5,11 @@ import os
 import numpy as np
 
 from puffin4m.engine.config import PipelineConfig
+from puffin4m.engine.layout import Layout
+from puffin4m.engine.stage import Inputs
 from puffin4m.engine.tables import read_table
 from puffin4m.imaging.panorama_io import write_image
+from puffin4m.pipeline import run_stage
 from puffin4m.stages import ingest
 
 
@@ -23,13 +26,16 @@ def test_ingest_table_with_metadata_and_duplicates(tmp_path):
     (folder / "nested" / "a_again.png").write_bytes((folder / "a.png").read_bytes())
     meta = tmp_path / "meta.csv"
     meta.write_text("file,scene,location\na.png,indoor,Paris\nb.png,outdoor,Oslo\n")
-    summary = ingest.run(
-        folder, tmp_path / "out", PipelineConfig(), source="unit-test", license="CC0-1.0", meta=meta
+    summary = run_stage(
+        "ingest",
+        tmp_path / "out",
+        PipelineConfig(),
+        inputs=Inputs(folder, source="unit-test", license="CC0-1.0", meta=meta),
     )
     assert summary == {"panoramas": {"ok": 2, "failed": 0}, "duplicates": 1}
     rows = {
         os.path.basename(r["path"]): r
-        for r in read_table(ingest.table_path(tmp_path / "out")).to_pylist()
+        for r in read_table(Layout(tmp_path / "out").panoramas_table).to_pylist()
     }
     assert set(rows) == {"a.png", "b.png"}
     a = rows["a.png"]
@@ -47,7 +53,7 @@ def test_ingest_table_with_metadata_and_duplicates(tmp_path):
 def test_unchanged_files_are_not_hashed_again(tmp_path, monkeypatch):
     folder = tmp_path / "panos"
     write_image(folder / "a.png", gradient(0))
-    ingest.run(folder, tmp_path / "out", PipelineConfig())
+    run_stage("ingest", tmp_path / "out", PipelineConfig(), inputs=Inputs(folder))
     write_image(folder / "b.png", gradient(1))
     described = []
     original = ingest.describe
@@ -56,6 +62,6 @@ def test_unchanged_files_are_not_hashed_again(tmp_path, monkeypatch):
         "describe",
         lambda path, limits: (described.append(path.name), original(path, limits))[1],
     )
-    ingest.run(folder, tmp_path / "out", PipelineConfig())
+    run_stage("ingest", tmp_path / "out", PipelineConfig(), inputs=Inputs(folder))
     assert described == ["b.png"]
-    assert len(ingest.panoramas(tmp_path / "out")) == 2
+    assert len(Layout(tmp_path / "out").panoramas()) == 2

@@ -14,14 +14,14 @@ import numpy as np
 import pytest
 import webdataset as wds
 
+from puffin4m import pipeline
 from puffin4m.engine.config import load_config
 from puffin4m.engine.executor import Executor
+from puffin4m.engine.stage import Inputs
 from puffin4m.engine.tables import read_table
 from puffin4m.imaging import synth
 from puffin4m.imaging.panorama_io import write_image
 from puffin4m.outputs.reader import camera_map_from_sample
-from puffin4m.pipeline import run as run_pipeline
-from puffin4m.pipeline import status
 
 SCHEMA = Path(__file__).resolve().parents[1] / "schemas" / "sample.schema.json"
 CONFIG = """
@@ -91,7 +91,10 @@ def tree_bytes(folder: Path) -> dict[str, bytes]:
 def reference(tmp_path_factory, pano_dir, config_path):
     """One uninterrupted single-worker run, in process."""
     out = tmp_path_factory.mktemp("reference")
-    run_pipeline(pano_dir, out, load_config(config_path), Executor("local", 1))
+    ctx = pipeline.context(
+        out, load_config(config_path), executor=Executor("local", 1), inputs=Inputs(pano_dir)
+    )
+    pipeline.run(ctx)
     return out
 
 
@@ -150,7 +153,10 @@ def test_shards_read_back_with_webdataset_and_wids(reference):
 
 
 def test_two_workers_give_the_same_bytes(tmp_path, pano_dir, config_path, reference):
-    run_pipeline(pano_dir, tmp_path, load_config(config_path), Executor("local", 2))
+    ctx = pipeline.context(
+        tmp_path, load_config(config_path), executor=Executor("local", 2), inputs=Inputs(pano_dir)
+    )
+    pipeline.run(ctx)
     assert tree_bytes(tmp_path) == tree_bytes(reference)
 
 
@@ -226,7 +232,7 @@ def test_killed_runs_resume_to_the_same_bytes(tmp_path, pano_dir, config_path, r
 
 
 def test_status_reports_done_failed_and_pending(tmp_path, pano_dir, config_path, reference):
-    report = status(reference, load_config(config_path))
+    report = pipeline.status(pipeline.context(reference, load_config(config_path)))
     # truncated.jpg passes the header checks at ingest and fails to decode at render
     assert report["ingest"]["failed"] == len(BAD) - 1 and report["render"]["failed"] == 1
     assert report["render"]["state"] == "done"
@@ -234,7 +240,7 @@ def test_status_reports_done_failed_and_pending(tmp_path, pano_dir, config_path,
     shutil.copytree(reference, tmp_path / "partial")
     first_chunk = sorted((tmp_path / "partial" / "render" / "chunks").iterdir())[0]
     shutil.rmtree(first_chunk)
-    partial = status(tmp_path / "partial", load_config(config_path))
+    partial = pipeline.status(pipeline.context(tmp_path / "partial", load_config(config_path)))
     assert partial["render"]["state"] == "pending" and partial["render"]["chunks_pending"] == 1
     text = cli("status", reference, "--config", config_path).stdout
     assert "empty file" in text and "render" in text
@@ -249,8 +255,11 @@ def test_retry_failed_redoes_only_chunks_with_failures(tmp_path, pano_dir, confi
         if "failed" in read_table(p)["status"].to_pylist()
     ]
     assert failing  # truncated.jpg passes the header checks and fails to decode
-    assert run_pipeline(pano_dir, out, config)["render"]["chunks_run"] == 0
-    retried = run_pipeline(pano_dir, out, config, retry_failed=True)
+    ctx = pipeline.context(out, config, inputs=Inputs(pano_dir))
+    assert pipeline.run(ctx)["render"]["chunks_run"] == 0
+    retried = pipeline.run(
+        pipeline.context(out, config, inputs=Inputs(pano_dir), retry_failed=True)
+    )
     assert retried["render"]["chunks_run"] == len(failing)
     assert tree_bytes(out) == tree_bytes(reference)
 

@@ -11,6 +11,7 @@ from click.testing import CliRunner
 
 from puffin4m.cli import main
 from puffin4m.engine import tables
+from puffin4m.engine.layout import Layout
 from puffin4m.geometry.camera import Camera
 from puffin4m.geometry.perspective_fields import horizon_segment, latitude_field, up_field
 from puffin4m.geometry.terms import load_vocabulary
@@ -24,7 +25,6 @@ from puffin4m.inspect.visualize import (
     camera_overlay,
     vertical_vanishing_point,
 )
-from puffin4m.stages import aesthetic, render
 from puffin4m.stages.render import label_row
 
 DEG = math.pi / 180.0
@@ -169,7 +169,7 @@ def test_sheets_of_the_render_tables(rendered, tmp_path):
     """Pairs and groups in the render stage's tables (tables.CROSS_VIEW, tables.PHOTOGRAPHY),
     the best member marked once the aesthetic stage has chosen it (tables.AESTHETIC)."""
     images, labels = rendered
-    out, folder = tmp_path / "out", render.stage_dir(tmp_path / "out")
+    out, folder = tmp_path / "out", Layout(tmp_path / "out").render_dir
     files = [f"views/{label['view_id']}.jpg" for label in labels]
     for image, file in zip(images, files):
         write_image(folder / file, image)
@@ -182,7 +182,7 @@ def test_sheets_of_the_render_tables(rendered, tmp_path):
         **{f"init_{k}": labels[0][k] for k in ANGLES},
         **{k: labels[1][k] for k in ANGLES},
     }
-    tables.write_table(folder / "cross_view.parquet", [pair], tables.CROSS_VIEW)
+    tables.write_table(Layout(out).render_table("cross_view"), [pair], tables.CROSS_VIEW)
     members = [
         {
             "view_id": f"g_{m:02d}",
@@ -194,7 +194,7 @@ def test_sheets_of_the_render_tables(rendered, tmp_path):
         }
         for m in range(3)
     ]
-    tables.write_table(folder / "photography.parquet", members[::-1], tables.PHOTOGRAPHY)
+    tables.write_table(Layout(out).render_table("photography"), members[::-1], tables.PHOTOGRAPHY)
 
     def sheets():
         result = CliRunner().invoke(main, ["preview", str(out), "--out", str(tmp_path / "s.png")])
@@ -220,7 +220,7 @@ def test_sheets_of_the_render_tables(rendered, tmp_path):
     assert group_sheet.shape[1] == 3 * preview.TILE_WIDTH + 4 * preview.GAP + 2 * preview.GAP
     assert colour_mask(group_sheet, preview.BEST_COLOUR, 5).sum() == 0
     tables.write_table(
-        aesthetic.labels_path(out),
+        Layout(out).aesthetic_labels,
         [{"group_id": "g", "status": "ok", "best_member": 1}],
         tables.AESTHETIC,
     )

@@ -6,13 +6,15 @@ import numpy as np
 import pytest
 
 from puffin4m.engine.config import PipelineConfig, RenderConfig, RunConfig
+from puffin4m.engine.stage import Inputs
 from puffin4m.engine.tables import read_table
 from puffin4m.geometry.camera import focal_from_vfov
 from puffin4m.geometry.sampling import crop_count, sample_cameras
 from puffin4m.geometry.terms import photographic_terms
 from puffin4m.imaging import synth
 from puffin4m.imaging.panorama_io import write_image
-from puffin4m.stages import ingest, render
+from puffin4m.pipeline import run_stage
+from puffin4m.stages import render
 
 CONFIG = PipelineConfig(
     pipeline=RunConfig(chunk_digits=1),
@@ -21,8 +23,8 @@ CONFIG = PipelineConfig(
 
 
 def render_folder(folder, out, config=CONFIG):
-    ingest.run(folder, out, config)
-    return render.run(out, config)
+    run_stage("ingest", out, config, inputs=Inputs(folder))
+    return run_stage("render", out, config)
 
 
 @pytest.fixture(scope="module")
@@ -102,7 +104,7 @@ def test_crop_count_grows_with_resolution(width, expected):
 
 def test_rerun_skips_done_chunks(rendered):
     out, _ = rendered
-    assert render.run(out, CONFIG)["chunks_run"] == 0
+    assert run_stage("render", out, CONFIG)["chunks_run"] == 0
 
 
 def test_tilted_panoramas_are_rendered_upright_through_their_alignment(tmp_path):
@@ -111,7 +113,6 @@ def test_tilted_panoramas_are_rendered_upright_through_their_alignment(tmp_path)
     from puffin4m.geometry import camera as cam
     from puffin4m.imaging.panorama_io import PanoramaLimits, read_panorama
     from puffin4m.imaging.renderer import render_views
-    from puffin4m.stages import align
 
     tilt = cam.camera_to_world(math.radians(12), math.radians(-9))
     write_image(tmp_path / "tilted.png", synth.to_srgb8(synth.room(1024, 5, tilt=tilt)))
@@ -121,9 +122,9 @@ def test_tilted_panoramas_are_rendered_upright_through_their_alignment(tmp_path)
         render=RenderConfig(width=96, height=96, min_views=6, max_views=6),
     )
     out = tmp_path / "out"
-    ingest.run(tmp_path, out, config)
-    assert align.run(out, config)["panoramas"] == {"ok": 1}
-    render.run(out, config)
+    run_stage("ingest", out, config, inputs=Inputs(tmp_path))
+    assert run_stage("align", out, config)["panoramas"] == {"ok": 1}
+    run_stage("render", out, config)
     labels = read_table(out / "render" / "labels.parquet").to_pylist()
     any_image = PanoramaLimits(min_height=1, aspect_slack=10**6)
     errors = []

@@ -18,12 +18,14 @@ from click.testing import CliRunner
 from puffin4m.cli import main
 from puffin4m.engine import tables
 from puffin4m.engine.config import load_config
+from puffin4m.engine.layout import Layout
+from puffin4m.engine.stage import Inputs
 from puffin4m.geometry.terms import load_vocabulary
 from puffin4m.imaging import synth
 from puffin4m.imaging.panorama_io import write_image
 from puffin4m.inspect import report
+from puffin4m.pipeline import context, run_stage
 from puffin4m.pipeline import run as run_pipeline
-from puffin4m.stages import align, caption, ingest, render
 
 try:
     import websocket  # websocket-client, of the test extra
@@ -69,10 +71,8 @@ def dataset(tmp_path_factory):
     (panoramas / "notes.png").write_text("not a picture")
     (root / "config.toml").write_text(CONFIG)
     config = load_config(root / "config.toml")
-    run_pipeline(panoramas, out, config)
-    views = (
-        tables.read_table(render.stage_dir(out) / "labels.parquet").column("view_id").to_pylist()
-    )
+    run_pipeline(context(out, config, inputs=Inputs(pano_dir=panoramas)))
+    views = tables.read_table(Layout(out).render_table("labels")).column("view_id").to_pylist()
     rows = [
         caption_row(v, "caption", "ok", text="A room with " + "grey walls " * (i + 1))
         for i, v in enumerate(views)
@@ -87,10 +87,10 @@ def dataset(tmp_path_factory):
         )
         for term in ("large clockwise Dutch angle", "small clockwise Dutch angle")
     ]
-    tables.write_table(caption.table_path(out), rows, tables.CAPTIONS)
-    (upright, flat) = ingest.panoramas(out)
+    tables.write_table(Layout(out).captions_table, rows, tables.CAPTIONS)
+    (upright, flat) = Layout(out).panoramas()
     tables.write_table(
-        align.table_path(out),
+        Layout(out).alignments_table,
         [
             {
                 "pano_id": upright.pano_id,
@@ -236,7 +236,7 @@ def test_report_before_anything_is_rendered(tmp_path):
     panoramas = tmp_path / "panoramas"
     panoramas.mkdir()
     (panoramas / "notes.png").write_text("not a picture")
-    ingest.run(panoramas, tmp_path / "out", load_config())
+    run_stage("ingest", tmp_path / "out", load_config(), inputs=Inputs(pano_dir=panoramas))
     data = report.gather(tmp_path / "out", load_config())
     assert data["cameras"] is data["alignment"] is data["captions"] is None
     assert data["sheets"] == [] and data["failures"][0]["count"] == 1

@@ -5,8 +5,11 @@ import numpy as np
 import pytest
 
 from puffin4m.engine.config import PipelineConfig, SplitConfig
+from puffin4m.engine.layout import Layout
+from puffin4m.engine.stage import Inputs
 from puffin4m.imaging.panorama_io import write_image
-from puffin4m.stages import ingest, split
+from puffin4m.pipeline import run_stage
+from puffin4m.stages import split
 from puffin4m.stages import split as split_stage
 
 
@@ -113,38 +116,38 @@ def ingested(tmp_path):
     write_image(folder / "pano_0_copy.jpg", scene(0), quality=60)
     out = tmp_path / "out"
     config = PipelineConfig(split=SplitConfig(heldout_fraction=0.5))
-    ingest.run(folder, out, config)
+    run_stage("ingest", out, config, inputs=Inputs(folder))
     return out, config
 
 
 def test_split_stage_groups_near_duplicates_and_partitions(ingested):
     out, config = ingested
-    summary = split_stage.run(out, config)
+    summary = run_stage("split", out, config)
     assert summary["panoramas"] == 7 and summary["near_duplicates"] == 1
-    table = split_stage.tables.read_table(split_stage.table_path(out)).to_pylist()
-    paths = {item.pano_id: item.path for item in ingest.panoramas(out)}
+    table = split_stage.tables.read_table(Layout(out).split_table).to_pylist()
+    paths = {item.pano_id: item.path for item in Layout(out).panoramas()}
     originals = {paths[r["pano_id"]].rsplit("/", 1)[-1]: r for r in table}
     pair = originals["pano_0.png"], originals["pano_0_copy.jpg"]
     assert pair[0]["group"] == pair[1]["group"] == min(r["pano_id"] for r in pair)
     assert pair[0]["split"] == pair[1]["split"]
-    heldout, train = split_stage.heldout_ids(out), split_stage.train_ids(out)
+    heldout, train = Layout(out).heldout_ids(), Layout(out).train_ids()
     assert heldout and train and not heldout & train
     assert heldout | train == set(paths)
 
 
 def test_split_stage_rerun_reuses_hashes_and_is_identical(ingested, monkeypatch):
     out, config = ingested
-    split_stage.run(out, config)
-    first = split_stage.table_path(out).read_bytes()
+    run_stage("split", out, config)
+    first = Layout(out).split_table.read_bytes()
     monkeypatch.setattr(
         split_stage,
         "read_panorama",
         lambda *args: pytest.fail("a known panorama was decoded again"),
     )
-    split_stage.run(out, config)
-    assert split_stage.table_path(out).read_bytes() == first
+    run_stage("split", out, config)
+    assert Layout(out).split_table.read_bytes() == first
 
 
 def test_ids_without_a_split_say_what_to_run(tmp_path):
     with pytest.raises(FileNotFoundError, match="puffin4m split"):
-        split_stage.heldout_ids(tmp_path)
+        Layout(tmp_path).heldout_ids()

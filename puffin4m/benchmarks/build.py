@@ -34,16 +34,13 @@ import pyarrow.compute as pc
 from puffin4m.engine import tables
 from puffin4m.engine.atomic import atomic_directory
 from puffin4m.engine.config import PipelineConfig
+from puffin4m.engine.layout import Layout
 from puffin4m.geometry.camera import Camera
 from puffin4m.geometry.perspective_fields import camera_map
 from puffin4m.geometry.terms import PARAMETERS, Vocabulary, load_vocabulary
 from puffin4m.imaging.panorama_io import PanoramaError, encode_jpeg, read_panorama
 from puffin4m.imaging.renderer import render_views
-from puffin4m.stages import align as align_stage
-from puffin4m.stages import caption as caption_stage
-from puffin4m.stages import ingest
 from puffin4m.stages import render as render_stage
-from puffin4m.stages import split as split_stage
 from puffin4m.text import formats
 
 CAMERA_COLUMNS = ("fname", "roll", "pitch", "vfov", "width", "height")
@@ -168,10 +165,10 @@ def caption_document(camera: Camera, caption: tuple[str, str] | None) -> dict:
 # ---- I/O edge: reading OUT, rendering, writing DEST -------------------------------------------
 
 
-def heldout_scenes(out: Path) -> dict[str, str]:
+def heldout_scenes(layout: Layout) -> dict[str, str]:
     """Held-out usable panoramas -> scene type ('' when the ingest table has no scene column)."""
-    heldout = split_stage.heldout_ids(out)
-    table = tables.read_table(ingest.table_path(out)).filter(pc.field("status") == "ok")
+    heldout = layout.heldout_ids()
+    table = tables.read_table(layout.panoramas_table).filter(pc.field("status") == "ok")
     ids = table["pano_id"].to_pylist()
     scenes = (
         table[SCENE_COLUMN].to_pylist() if SCENE_COLUMN in table.schema.names else [""] * len(ids)
@@ -179,13 +176,13 @@ def heldout_scenes(out: Path) -> dict[str, str]:
     return {pano_id: scene or "" for pano_id, scene in zip(ids, scenes) if pano_id in heldout}
 
 
-def captioned_views(out: Path) -> dict[str, list[tuple[str, Camera, str]]]:
+def captioned_views(layout: Layout) -> dict[str, list[tuple[str, Camera, str]]]:
     """Per panorama, its rendered views with an ok caption (the distilled one when there is
     one, as Puffin's generation prompts are); {} before the caption stage has run."""
-    captions = caption_stage.load_captions(out)
+    captions = layout.captions()
     if not captions:
         return {}
-    labels = tables.read_table(render_stage.stage_dir(out) / "labels.parquet")
+    labels = tables.read_table(layout.render_table("labels"))
     views: dict[str, list[tuple[str, Camera, str]]] = {}
     for row in labels.to_pylist():
         texts = captions.get(row["view_id"], {})
@@ -311,15 +308,12 @@ def build(out: str | Path, dest: str | Path, kind: str, total: int, config: Pipe
     samples = plan_samples(
         cells, requested, settings.width, settings.height, settings.ranges["yaw"], rng
     )
-    scenes = heldout_scenes(out)
+    layout = Layout(out)
+    scenes = heldout_scenes(layout)
     rotation = scene_rotation(scenes, rng)
-    paths = {item.pano_id: item.path for item in ingest.panoramas(out) if item.pano_id in scenes}
-    captions = captioned_views(out) if kind == "gen" else {}
-    alignments = (
-        align_stage.rotations(out, config.align.policy)
-        if align_stage.table_path(out).exists()
-        else None
-    )
+    paths = {item.pano_id: item.path for item in layout.panoramas() if item.pano_id in scenes}
+    captions = captioned_views(layout) if kind == "gen" else {}
+    alignments = layout.rotations(config.align.policy) if layout.alignments_table.exists() else None
     provenance: dict[str, dict] = {}
 
     with atomic_directory(dest) as folder:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,7 +19,10 @@ import pyarrow as pa
 
 from puffin4m.engine import tables
 from puffin4m.engine.atomic import atomic_directory, remove_temporaries
+from puffin4m.engine.config import PipelineConfig
+from puffin4m.engine.errors import MissingInput
 from puffin4m.engine.executor import Executor
+from puffin4m.engine.layout import Layout
 
 MANIFEST = "manifest.json"
 
@@ -106,14 +109,14 @@ def merged_table(
     name: str,
     schema,
     sort_by: list[str],
-    extra_rows: list[dict] = (),
+    extra_rows: Sequence[dict] = (),
 ):
     """One table from every planned chunk's `name` table (plus extra rows), sorted: the same
     for any executor or worker count. Raises when a chunk is not done (a --shard job missing)."""
     folders = [folder / chunk.chunk_id for chunk in planned]
     missing = [f.name for f in folders if not (f / MANIFEST).is_file()]
     if missing:
-        raise RuntimeError(
+        raise MissingInput(
             f"{folder}: chunks not done yet: {missing[:5]}"
             f"{'...' if len(missing) > 5 else ''} (run the remaining --shard jobs, "
             "or run without --shard)"
@@ -140,3 +143,8 @@ def run_chunks(
     for _ in executor.map(work, todo, desc=desc):
         pass
     return len(todo)
+
+
+def panorama_chunks(layout: Layout, config: PipelineConfig) -> list[Chunk]:
+    """The chunks of the panoramas ingest accepted (ids only): every chunked stage's plan."""
+    return plan(layout.panoramas(), config.pipeline.chunk_digits)

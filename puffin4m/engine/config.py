@@ -10,12 +10,40 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from puffin4m.imaging.panorama_io import PanoramaLimits, ToneMap
+from puffin4m.engine.errors import ConfigError
 
 try:
     import tomllib
 except ModuleNotFoundError:  # Python < 3.11
     import tomli as tomllib
+
+
+@dataclass(frozen=True)
+class PanoramaLimits:
+    """What a panorama must satisfy to be used, all checked from the header alone."""
+
+    min_height: int = 128  # minimum panorama height in pixels
+    max_pixels: int = 2**28  # decompression-bomb guard on W * H
+    aspect_slack: int = 1  # equirectangular: |W - 2H| <= slack pixels
+
+
+@dataclass(frozen=True)
+class ToneMap:
+    """Reinhard et al. 2002 global operator for float (linear) inputs, with automatic exposure.
+
+    With the luminance L = 0.2126 R + 0.7152 G + 0.0722 B (Rec. 709):
+    L_avg = exp(mean(log(1e-6 + L))) (log-average, eq. 1), L_s = key * L / L_avg (eq. 2),
+    L_d = L_s (1 + L_s / white^2) / (1 + L_s) (eq. 4), and each pixel's RGB is scaled by L_d / L.
+    The result is clipped to [0, 1], encoded with the sRGB OETF and rounded to uint8. Because of
+    L_avg, multiplying the input by a constant leaves the output unchanged (up to the 1e-6).
+    """
+
+    key: float = 0.18  # middle grey: where the log-average luminance lands
+    white: float | None = None  # smallest L_s mapped to pure white; None = max of L_s
+
+    def __post_init__(self) -> None:
+        if not self.key > 0 or (self.white is not None and not self.white > 0):
+            raise ValueError(f"ToneMap needs key > 0 and white > 0 or None, got {self}")
 
 
 @dataclass(frozen=True)
@@ -129,6 +157,7 @@ class CaptionConfig:
     """How the caption stage asks its model (docs/architecture.md): sampling, answer lengths per
     pass, retries and the number of requests in flight."""
 
+    passes: tuple[str, ...] = ("caption", "distill", "reasoning")  # which ones a run asks
     concurrency: int = 16
     temperature: float = 0.2
     max_tokens_caption: int = 256
@@ -181,6 +210,7 @@ class AlignConfig:
     min_lines: int = 30  # segments through the vertical vanishing point an "ok" estimate needs
     min_confidence: float = 0.5  # estimates less likely to be within 0.5 degrees are no_structure
     policy: str = "keep"  # no_structure / failed panoramas: "keep" (as captured) or "skip"
+    write_aligned: bool = False  # also write each upright panorama (for people, not for render)
 
     def __post_init__(self) -> None:
         if self.policy not in ("keep", "skip"):
@@ -224,19 +254,34 @@ def _section(cls, values: dict, where: str):
     known = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(values) - set(known))
     if unknown:
-        raise ValueError(f"{where}: unknown keys {unknown}; known: {sorted(known)}")
-    return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+        raise ConfigError(f"{where}: unknown keys {unknown}; known: {sorted(known)}")
+    try:
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+    except (ValueError, TypeError) as error:
+        raise ConfigError(f"{where}: {error}") from error
 
 
 def load_config(path: str | Path | None = None) -> PipelineConfig:
-    """Read a pipeline TOML file; None gives the built-in defaults."""
+    """Read a pipeline TOML file; None gives the built-in defaults. Raises ConfigError naming
+    the file (and the section) when it does not load or a value does not validate."""
     if path is None:
         return PipelineConfig()
-    data = tomllib.loads(Path(path).read_text())
+    try:
+        return _load(Path(path))
+    except ConfigError:
+        raise
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as error:
+        raise ConfigError(f"{path}: cannot read the config: {error}") from error
+    except (ValueError, TypeError) as error:
+        raise ConfigError(f"{path}: {error}") from error
+
+
+def _load(path: Path) -> PipelineConfig:
+    data = tomllib.loads(path.read_text())
     top = {k: v for k, v in data.items() if k not in _SECTIONS}
     unknown = sorted(set(top) - {"seed", "name", "description"})
     if unknown:
-        raise ValueError(f"{path}: unknown top-level keys {unknown}")
+        raise ConfigError(f"{path}: unknown top-level keys {unknown}")
     sections = {
         attr: _section(cls, data.get(name, {}), f"{path} [{name}]")
         for name, (attr, cls) in _SECTIONS.items()

@@ -462,8 +462,9 @@ def write_arrow(path: str | Path, table: pa.Table) -> None:
         pq.write_table(table, tmp)
 
 
-def read_table(path: str | Path) -> pa.Table:
-    return pq.read_table(path)
+def read_table(path: str | Path, columns: list[str] | None = None, filters=None) -> pa.Table:
+    """A table, or only some of its columns and rows (pyarrow's column and row filters)."""
+    return pq.read_table(path, columns=columns, filters=filters)
 
 
 def read_rows(path: str | Path) -> list[dict]:

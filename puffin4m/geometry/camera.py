@@ -112,7 +112,8 @@ def equirect_directions(pano_width: int, pano_height: int) -> np.ndarray:
     """Unit directions of every pixel centre of a W x H panorama, (H, W, 3)."""
     u = np.arange(pano_width, dtype=float)[None, :]
     v = np.arange(pano_height, dtype=float)[:, None]
-    return equirect_to_direction(*np.broadcast_arrays(u, v), pano_width, pano_height)
+    u, v = np.broadcast_arrays(u, v)
+    return equirect_to_direction(u, v, pano_width, pano_height)
 
 
 def equirect_row_latitude(row, pano_height: int) -> np.ndarray:

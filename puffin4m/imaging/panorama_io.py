@@ -31,6 +31,7 @@ import numpy as np
 import OpenImageIO as oiio
 
 from puffin4m.engine.atomic import atomic_path
+from puffin4m.engine.config import PanoramaLimits, ToneMap
 
 # Extensions `find_panoramas` picks up (lower case). Formats this OIIO build lacks (e.g. HEIC)
 # are still listed so they fail with a recorded reason instead of being skipped silently.
@@ -76,34 +77,6 @@ _QUALITY_FORMATS = ("jpeg", "webp")  # OIIO formats whose "Compression" takes "<
 _LUMA = np.array([0.2126, 0.7152, 0.0722], np.float32)  # Rec. 709 / sRGB primaries
 _LOG_EPS = 1e-6  # Reinhard's delta: keeps log() finite on black pixels
 _BLOCK_PIXELS = 1 << 20  # tone-map in row blocks so float temporaries stay around 12 MB
-
-
-@dataclass(frozen=True)
-class PanoramaLimits:
-    """What a panorama must satisfy to be used, all checked from the header alone."""
-
-    min_height: int = 128  # minimum panorama height in pixels
-    max_pixels: int = 2**28  # decompression-bomb guard on W * H
-    aspect_slack: int = 1  # equirectangular: |W - 2H| <= slack pixels
-
-
-@dataclass(frozen=True)
-class ToneMap:
-    """Reinhard et al. 2002 global operator for float (linear) inputs, with automatic exposure.
-
-    With the luminance L = 0.2126 R + 0.7152 G + 0.0722 B (Rec. 709):
-    L_avg = exp(mean(log(1e-6 + L))) (log-average, eq. 1), L_s = key * L / L_avg (eq. 2),
-    L_d = L_s (1 + L_s / white^2) / (1 + L_s) (eq. 4), and each pixel's RGB is scaled by L_d / L.
-    The result is clipped to [0, 1], encoded with the sRGB OETF and rounded to uint8. Because of
-    L_avg, multiplying the input by a constant leaves the output unchanged (up to the 1e-6).
-    """
-
-    key: float = 0.18  # middle grey: where the log-average luminance lands
-    white: float | None = None  # smallest L_s mapped to pure white; None = max of L_s
-
-    def __post_init__(self) -> None:
-        if not self.key > 0 or (self.white is not None and not self.white > 0):
-            raise ValueError(f"ToneMap needs key > 0 and white > 0 or None, got {self}")
 
 
 class PanoramaError(Exception):

@@ -22,11 +22,11 @@ import cv2
 import numpy as np
 
 from puffin4m.engine import tables
+from puffin4m.engine.layout import Layout
 from puffin4m.geometry.sampling import seeded_rng
 from puffin4m.geometry.terms import Vocabulary, load_vocabulary
 from puffin4m.imaging.panorama_io import write_image
 from puffin4m.inspect.visualize import camera_overlay, draw_text
-from puffin4m.stages import aesthetic, render
 from puffin4m.text.formats import yaw_deviation, yaw_offset
 
 TILE_WIDTH = 256
@@ -169,7 +169,7 @@ def drawn_camera(row: Mapping, view_id: str, vocabulary: Vocabulary, prefix: str
 
 def single_view_sheet(out: str | Path, count: int, seed: int) -> np.ndarray | None:
     """`count` random rendered views; None before any is rendered."""
-    folder = render.stage_dir(out)
+    folder = Layout(out).render_dir
     labels = tables.read_rows(folder / "labels.parquet")
     if not labels:
         return None
@@ -179,7 +179,7 @@ def single_view_sheet(out: str | Path, count: int, seed: int) -> np.ndarray | No
 
 def pair_sheet(out: str | Path, count: int, seed: int, vocabulary: Vocabulary) -> np.ndarray | None:
     """Random cross-view pairs, about `count` views in all; None without pairs."""
-    folder = render.stage_dir(out)
+    folder = Layout(out).render_dir
     pairs = tables.read_rows(folder / f"{CROSS_VIEW}.parquet")
     if not pairs:
         return None
@@ -200,7 +200,8 @@ def group_sheet(
 ) -> np.ndarray | None:
     """Random photography groups, about `count` views in all, the best view marked when the
     aesthetic stage has chosen it; None without groups."""
-    folder = render.stage_dir(out)
+    layout = Layout(out)
+    folder = layout.render_dir
     groups: dict[str, list[dict]] = {}
     for row in tables.read_rows(folder / f"{PHOTOGRAPHY}.parquet"):
         groups.setdefault(row["group_id"], []).append(row)
@@ -208,7 +209,7 @@ def group_sheet(
         return None
     best = {
         row["group_id"]: row["best_member"]
-        for row in tables.read_rows(aesthetic.labels_path(out))
+        for row in tables.read_rows(layout.aesthetic_labels)
         if row["status"] == "ok"
     }
     size = max(len(members) for members in groups.values())

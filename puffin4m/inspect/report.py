@@ -14,7 +14,6 @@ import io
 import math
 import re
 import textwrap
-from collections import Counter
 from collections.abc import Iterable, Mapping, Sequence
 from importlib.metadata import version
 from pathlib import Path
@@ -28,10 +27,11 @@ from puffin4m import pipeline
 from puffin4m.engine import tables
 from puffin4m.engine.atomic import write_bytes
 from puffin4m.engine.config import PipelineConfig
+from puffin4m.engine.layout import Layout
+from puffin4m.engine.stage import reason_kind
 from puffin4m.geometry.terms import PARAMETERS, Vocabulary, load_vocabulary
 from puffin4m.imaging.panorama_io import encode_jpeg
 from puffin4m.inspect import preview
-from puffin4m.stages import align, caption, ingest, render, split
 
 SECTIONS = (
     ("stages", "Stages"),
@@ -251,16 +251,16 @@ RENDER_COUNTS = (
 
 def stage_rows(out: Path, config: PipelineConfig, status: Sequence[Mapping]) -> list[dict]:
     """One row per stage: its state and counts (pipeline.status), then what the render stage
-    wrote and the split's sides."""
+    wrote."""
     rows = [
         {
             "stage": stage,
             "state": facts["state"],
             "details": _details({k: v for k, v in facts.items() if k not in ("state", "reasons")}),
         }
-        for stage, facts in pipeline.status(out, config).items()
+        for stage, facts in pipeline.status(pipeline.context(out, config)).items()
     ]
-    if (render.stage_dir(out) / "status.parquet").exists():
+    if Layout(out).render_table("status").exists():
         rows.append(
             {
                 "stage": "render outputs",
@@ -271,11 +271,6 @@ def stage_rows(out: Path, config: PipelineConfig, status: Sequence[Mapping]) -> 
                 ),
             }
         )
-    if split.table_path(out).exists():
-        sides = Counter(tables.read_table(split.table_path(out)).column("split").to_pylist())
-        rows.append(
-            {"stage": "split", "state": "done", "details": _details(dict(sorted(sides.items())))}
-        )
     return rows
 
 
@@ -283,9 +278,7 @@ def panorama_failures(status: Sequence[Mapping]) -> list[dict]:
     """Panoramas that failed (render status rows: ingest's rejections included), and views,
     pairs and groups not written for missing pixels, grouped by reason (file names left out)."""
     failures = [
-        (pipeline.reason_kind(r["reason"], r["path"]), r["path"])
-        for r in status
-        if r["status"] != "ok"
+        (reason_kind(r["reason"], r["path"]), r["path"]) for r in status if r["status"] != "ok"
     ]
     for column, what in (("views_invalid", "view"), ("sets_invalid", "pair or group")):
         failures += [
@@ -298,10 +291,11 @@ def panorama_failures(status: Sequence[Mapping]) -> list[dict]:
 
 def render_status(out: Path) -> list[dict]:
     """The render stage's status rows; before it has run, ingest's rejections in that form."""
-    rows = tables.read_rows(render.stage_dir(out) / "status.parquet")
+    layout = Layout(out)
+    rows = tables.read_rows(layout.render_table("status"))
     return rows or [
         {"path": item.path, "status": "failed", "reason": reason}
-        for item, reason in ingest.failures(out)
+        for item, reason in layout.rejected_panoramas()
     ]
 
 
@@ -353,7 +347,7 @@ def alignment_section(rows: Sequence[Mapping]) -> dict | None:
     return {
         "plots": png_data_uri(alignment_plots(tilts, confidences)),
         "failures": group_failures(
-            (f"{r['status']}: {pipeline.reason_kind(r['reason'], r['path'])}", r["path"])
+            (f"{r['status']}: {reason_kind(r['reason'], r['path'])}", r["path"])
             for r in rows
             if r["status"] != "ok"
         ),
@@ -398,11 +392,11 @@ def caption_section(rows: Sequence[Mapping]) -> dict | None:
 
 def gather(out: str | Path, config: PipelineConfig, count: int = 64, seed: int = 0) -> dict:
     """Everything the page shows, read from the output folder."""
-    out = Path(out)
-    labels = tables.read_rows(render.stage_dir(out) / "labels.parquet")
+    out, layout = Path(out), Layout(out)
+    labels = tables.read_rows(layout.render_table("labels"))
     status = render_status(out)
-    captions = tables.read_rows(caption.table_path(out))
-    alignment = tables.read_rows(align.table_path(out))
+    captions = tables.read_rows(layout.captions_table)
+    alignment = tables.read_rows(layout.alignments_table)
     sheet_titles = {
         "single": "Single views",
         preview.CROSS_VIEW: "Cross-view pairs",

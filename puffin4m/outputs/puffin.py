@@ -19,9 +19,11 @@ from pathlib import Path
 import numpy as np
 
 from puffin4m.engine.atomic import atomic_path, write_bytes
+from puffin4m.engine.config import ShardsConfig
+from puffin4m.engine.executor import Executor
 from puffin4m.geometry.perspective_fields import perspective_field
 from puffin4m.outputs import samples
-from puffin4m.stages import render, shards
+from puffin4m.outputs.dataset import Dataset
 from puffin4m.text import formats
 
 LAYOUT_FOLDERS = ("local_folder", "cap_folder", "cap_folder_cot", "cam_folder")
@@ -61,19 +63,18 @@ def caption_texts(row: dict, captions: dict | None) -> tuple[str, str | None]:
     return (f"{described.strip()} {sentence}" if described else sentence), thinking
 
 
-def export_puffin(out: str | Path, dest: str | Path) -> dict:
-    """Write the Puffin layout of every training view of OUT into DEST."""
-    out, dest = Path(out), Path(dest)
+def export_puffin(dataset: Dataset, dest: Path) -> dict:
+    """Write the Puffin layout of every training single view of the dataset into DEST."""
     use_torch = importlib.util.find_spec("torch") is not None
     suffix = ".pt" if use_torch else ".npy"
     for name in LAYOUT_FOLDERS:
         (dest / name).mkdir(parents=True, exist_ok=True)
     records, thinking_count = [], 0
-    rows = shards.training_rows(out)
-    captions = shards.captions_of(out, [row["view_id"] for row in rows])
+    rows = dataset.rows["single"]
+    captions = dataset.layout.captions([row["view_id"] for row in rows])
     for row in rows:
         view = row["view_id"]
-        _place(render.stage_dir(out) / row["file"], dest / "local_folder" / f"{view}.jpg")
+        _place(dataset.image(row, "file"), dest / "local_folder" / f"{view}.jpg")
         caption, thinking = caption_texts(row, captions.get(view))
         write_bytes(dest / "cap_folder" / f"{view}.json", json.dumps({"caption": caption}).encode())
         if thinking:
@@ -94,3 +95,14 @@ def export_puffin(out: str | Path, dest: str | Path) -> dict:
         "thinking": thinking_count,
         "camera_maps": "torch .pt" if use_torch else ".npy (torch is not installed)",
     }
+
+
+class PuffinWriter:
+    """The folders Puffin's released training loaders read."""
+
+    name = "puffin"
+
+    def write(
+        self, dataset: Dataset, dest: Path, settings: ShardsConfig, executor: Executor
+    ) -> dict:
+        return export_puffin(dataset, dest)

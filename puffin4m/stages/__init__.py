@@ -1,12 +1,22 @@
-"""Every stage of the pipeline, in order (docs/architecture.md).
+"""Stages: every stage of the pipeline, one module each, in the order `run` takes them.
 
-Each stage module has `STAGE` (its folder name under OUT) and `run(...)`: a function from the
-previous stage's output to its own, called alike by the CLI, the Makefile and the executors.
+Each module defines one `engine.stage.Stage` as `STAGE`; `STAGES` is the registry that `run`,
+`status`, the CLI and the report read (docs/architecture.md: adding a stage).
 """
 
-from puffin4m.stages import aesthetic, align, caption, ingest, perspective_field, render, split
+from puffin4m.engine.stage import Stage
+from puffin4m.stages import (
+    aesthetic,
+    align,
+    caption,
+    ingest,
+    perspective_field,
+    render,
+    shards,
+    split,
+)
 
-STAGES = {
-    module.STAGE: module
-    for module in (ingest, align, split, render, perspective_field, caption, aesthetic)
+STAGES: dict[str, Stage] = {
+    module.STAGE.name: module.STAGE
+    for module in (ingest, split, align, render, perspective_field, caption, aesthetic, shards)
 }

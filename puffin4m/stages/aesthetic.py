@@ -56,7 +56,6 @@ about the 5th to 95th percentiles of crops of real panoramas, so the scores use 
 
 from __future__ import annotations
 
-import asyncio
 import functools
 import math
 from collections import Counter
@@ -66,18 +65,17 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import pyarrow.compute as pc
 
 from puffin4m.engine import tables
-from puffin4m.engine.config import PipelineConfig
+from puffin4m.engine.errors import BadArguments
 from puffin4m.engine.executor import Executor
+from puffin4m.engine.stage import Context, Stage, table_status
 from puffin4m.geometry.terms import load_vocabulary
-from puffin4m.stages import caption, render
 from puffin4m.text import formats
-from puffin4m.text.passes import CRITERIA, HIGHEST, LOWEST, PASSES, Result, Skipped
+from puffin4m.text.passes import CRITERIA, HIGHEST, LOWEST, PASSES, ViewRequests
 from puffin4m.text.tasks import photography_texts
-from puffin4m.vlm.cache import ResponseCache
-from puffin4m.vlm.client import ChatClient, RetryPolicy
+from puffin4m.vlm import answers
+from puffin4m.vlm.requests import Result, Skipped
 
 DEFAULT_MIN_CRITERIA = 3
 BEST_VIEW_COLUMNS = (
@@ -301,68 +299,13 @@ def offline_score(criterion: str, statistic: float) -> int:
     return LOWEST + int(share * (HIGHEST - LOWEST) + 0.5)
 
 
-STAGE = "aesthetic"
 OFFLINE_BATCH = 512  # views per offline work item (a few seconds of work)
-GUIDANCE_COLUMNS = (
-    "group_id",
-    "pano_id",
-    "file",
-    "best_file",
-    "roll",
-    "pitch",
-    "yaw",
-    "vfov",
-    "width",
-    "height",
-    "pitch_offset",
-    "yaw_offset",
-    "best_member",
-    "initial_is_best",
-    "scorer",
-    "answer",
-    "prompt",
-    "template",
-    "template_hash",
-)
-
-
-def stage_dir(out: str | Path) -> Path:
-    return Path(out) / STAGE
-
-
-def labels_path(out: str | Path) -> Path:
-    return stage_dir(out) / "labels.parquet"
-
-
-def scores_path(out: str | Path) -> Path:
-    return stage_dir(out) / "scores.parquet"
-
-
-def cache_path(out: str | Path) -> Path:
-    return stage_dir(out) / "cache.jsonl"
-
-
-def photography_views(out: str | Path) -> list[dict]:
-    """Every view of every photography group (OUT/render/photography.parquet)."""
-    path = render.stage_dir(out) / "photography.parquet"
-    if not path.is_file():
-        raise FileNotFoundError(f"no {path}: run `puffin4m render` first")
-    return tables.read_table(path).to_pylist()
 
 
 def scoring_model(models: Mapping[str, str]) -> str | None:
-    """The model that scores: the vision-language model of the caption pass (--model, or
-    --model-caption)."""
-    return models.get("caption")
-
-
-def guidance_rows(out: str | Path) -> list[dict]:
-    """The photographic-guidance samples: one row (GUIDANCE_COLUMNS) per group with a label
-    (status ok), in group order; [] before the stage has run."""
-    if not labels_path(out).is_file():
-        return []
-    labels = tables.read_table(labels_path(out)).filter(pc.field("status") == "ok")
-    return labels.select(list(GUIDANCE_COLUMNS)).to_pylist()
+    """The model that scores: the one named for this stage, else the vision-language model of
+    the caption pass."""
+    return models.get("aesthetic") or models.get("caption")
 
 
 def _score_row(view: Mapping, criterion: str, scorer: str, **facts) -> dict:
@@ -446,53 +389,28 @@ def _model_row(view: Mapping, criterion: str, model: str, item: Result | Skipped
     return row
 
 
-def model_scores(
-    out: str | Path,
-    views: list[dict],
-    config: PipelineConfig,
-    model: str,
-    *,
-    endpoint: str | None,
-    api_key: str | None,
-    export_batch: Path | None,
-    import_batch: Path | None,
-    retry_failed: bool,
-    prompts: Path | None,
-) -> tuple[list[dict], dict]:
-    """Every view's score rows asked of `model` through one source of answers (an endpoint, a
-    batch file to export requests to, or one to import results from), and statistics."""
-    requests = caption.ViewRequests(
-        render.stage_dir(out),
-        config.aesthetic,
+def model_scores(ctx: Context, views: list[dict], model: str) -> tuple[list[dict], dict]:
+    """Every view's score rows asked of `model` through the context's one source of answers
+    (an endpoint, a batch file to export requests to, or one to import results from), and
+    statistics."""
+    assert ctx.answers is not None
+    requests = ViewRequests(
+        ctx.layout.render_dir,
+        ctx.config.aesthetic,
         dict.fromkeys(CRITERIA, model),
-        load_vocabulary(config.render.vocabulary),
-        prompts,
+        load_vocabulary(ctx.config.render.vocabulary),
+        ctx.answers.prompts,
     )
-    stats: dict = {}
-    with ResponseCache(cache_path(out)) as cache:
-        if endpoint is not None:
-            settings = config.caption
-            policy = RetryPolicy(
-                settings.max_attempts,
-                settings.timeout_s,
-                settings.backoff_s,
-                settings.max_backoff_s,
-            )
-            client = ChatClient(endpoint, api_key, policy, settings.concurrency)
-            results = asyncio.run(
-                caption.answer_online(requests, views, CRITERIA, cache, client, retry_failed)
-            )
-            stats["requests_sent"] = client.requests_sent
-        elif export_batch is not None:
-            results, stats["exported"] = caption.export_requests(
-                export_batch, requests, views, CRITERIA, cache, retry_failed
-            )
-        else:
-            results, stats["import"] = caption.import_results(
-                import_batch, requests, views, CRITERIA, cache
-            )
-        if cache.torn_lines:
-            stats["cache_torn_lines"] = cache.torn_lines
+    results, stats = answers.answer(
+        ctx.answers,
+        requests,
+        views,
+        CRITERIA,
+        ctx.layout.aesthetic_cache,
+        ctx.config.caption,
+        ctx.retry_failed,
+        "aesthetic",
+    )
     rows = [
         _model_row(view, criterion, model, item)
         for criterion in CRITERIA
@@ -511,50 +429,50 @@ def _summary(scores: list[dict], labels: list[dict]) -> dict:
     }
 
 
-def run(
-    out: str | Path,
-    config: PipelineConfig,
-    executor: Executor = Executor(),
-    *,
-    endpoint: str | None = None,
-    model: str | None = None,
-    api_key: str | None = None,
-    export_batch: str | Path | None = None,
-    import_batch: str | Path | None = None,
-    retry_failed: bool = False,
-    prompts: str | Path | None = None,
-) -> dict:
-    """Score every photography view and label every group. Scores come from `model` through one
-    of an endpoint, a batch file to export or one to import; with none of them, from the
-    offline scorer. Returns the scorer and counts of groups and scores by status."""
-    sources = [s for s in (endpoint, export_batch, import_batch) if s is not None]
-    if len(sources) > 1:
-        raise ValueError(
+def aesthetic(ctx: Context) -> dict:
+    """Score every photography view and label every group. Scores come from the model of the
+    context's answer source (an endpoint, a batch file to export or one to import); without
+    one, from the offline scorer. Returns the scorer and counts of groups and scores by
+    status."""
+    source = ctx.answers if ctx.answers is not None and ctx.answers.given else None
+    if (
+        source is not None
+        and sum(s is not None for s in (source.endpoint, source.export_batch, source.import_batch))
+        > 1
+    ):
+        raise BadArguments(
             "give at most one of an endpoint, a batch file to export, or one to "
             "import (none: the offline scorer)"
         )
-    if sources and not model:
-        raise ValueError("name the model that scores the views (--model)")
-    views = photography_views(out)
-    if sources:
+    model = scoring_model(source.models) if source is not None else None
+    if source is not None and not model:
+        raise BadArguments("name the model that scores the views (--model)")
+    views = ctx.layout.render_rows("photography")
+    if source is not None and model:
         scorer = model
-        scores, stats = model_scores(
-            out,
-            views,
-            config,
-            model,
-            endpoint=endpoint,
-            api_key=api_key,
-            export_batch=Path(export_batch) if export_batch else None,
-            import_batch=Path(import_batch) if import_batch else None,
-            retry_failed=retry_failed,
-            prompts=Path(prompts) if prompts else None,
-        )
+        scores, stats = model_scores(ctx, views, model)
     else:
         scorer, stats = OFFLINE_SCORER, {}
-        scores = offline_scores(views, render.stage_dir(out), executor)
+        scores = offline_scores(views, ctx.layout.render_dir, ctx.executor)
     scores.sort(key=lambda row: (row["view_id"], row["criterion"]))
-    labels = group_labels(views, scores, scorer, config.aesthetic.min_criteria, prompts)
-    tables.write_table(scores_path(out), scores, tables.AESTHETIC_SCORES)
-    tables.write_table(labels_path(out), labels, tables.AESTHETIC)
+    prompts = source.prompts if source is not None else None
+    labels = group_labels(views, scores, scorer, ctx.config.aesthetic.min_criteria, prompts)
+    tables.write_table(ctx.layout.aesthetic_scores, scores, tables.AESTHETIC_SCORES)
+    tables.write_table(ctx.layout.aesthetic_labels, labels, tables.AESTHETIC)
     return {"scorer": scorer, **stats, **_summary(scores, labels)}
+
+
+class Aesthetic(Stage):
+    """Scores by the model of the answer source, else by the offline scorer."""
+
+    name = "aesthetic"
+    reads = ("render",)
+
+    def run(self, ctx: Context) -> dict:
+        return aesthetic(ctx)
+
+    def status(self, ctx: Context) -> dict:
+        return table_status(ctx.layout.aesthetic_labels)
+
+
+STAGE = Aesthetic()

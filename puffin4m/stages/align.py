@@ -8,7 +8,7 @@ Layout of OUT/align/:
   alignments.parquet                       every chunk and ingest's rejections, sorted by pano_id
                                            (written when no --shard is given)
 
-Render reads `rotations(OUT, policy)`; the upright copies are only for people who want them.
+Render reads `Layout.rotations(policy)`; the upright copies are only for people who want them.
 """
 
 from __future__ import annotations
@@ -20,7 +20,8 @@ import numpy as np
 
 from puffin4m.engine import chunks, tables
 from puffin4m.engine.config import PipelineConfig
-from puffin4m.engine.executor import Executor
+from puffin4m.engine.layout import Layout, policy_rotation
+from puffin4m.engine.stage import Context, Stage, table_status
 from puffin4m.geometry.camera import direction_to_equirect, equirect_to_direction
 from puffin4m.imaging import alignment
 from puffin4m.imaging.panorama_io import (
@@ -31,22 +32,8 @@ from puffin4m.imaging.panorama_io import (
     write_image,
 )
 from puffin4m.imaging.renderer import bilinear_equirect
-from puffin4m.stages import ingest
 
-STAGE = "align"
 BLOCK_ROWS = 256  # rows of an upright panorama resampled at once: bounds temporary memory
-
-
-def stage_dir(out: str | Path) -> Path:
-    return Path(out) / STAGE
-
-
-def chunks_dir(out: str | Path) -> Path:
-    return stage_dir(out) / "chunks"
-
-
-def table_path(out: str | Path) -> Path:
-    return stage_dir(out) / "alignments.parquet"
 
 
 def upright_panorama(image: np.ndarray, rotation: np.ndarray) -> np.ndarray:
@@ -110,14 +97,6 @@ def measure(pano_id: str, path: str, config: PipelineConfig) -> tuple[Panorama |
     return pano, gravity_row(pano_id, path, alignment.estimate_gravity(pano.rgb, config.align))
 
 
-def policy_rotation(row: dict, policy: str) -> np.ndarray | None:
-    """The R_align to render a panorama with: its own when ok, else identity ("keep") or None
-    ("skip": not rendered)."""
-    if row["status"] == "ok":
-        return np.reshape(row["rotation"], (3, 3))
-    return np.eye(3) if policy == "keep" else None
-
-
 def write_upright(
     pano: Panorama, rotation: np.ndarray, folder: Path, pano_id: str, quality: int
 ) -> str:
@@ -132,9 +111,7 @@ def write_upright(
     return f"aligned/{path.name}"
 
 
-def align_chunk(
-    chunk: chunks.Chunk, out: Path, config: PipelineConfig, write_aligned: bool
-) -> None:
+def align_chunk(chunk: chunks.Chunk, layout: Layout, config: PipelineConfig) -> None:
     """Estimate every panorama of a chunk (and write its upright copy) into its own folder."""
 
     def fill(folder: Path) -> None:
@@ -142,56 +119,53 @@ def align_chunk(
         for item in chunk.items:
             pano, row = measure(item.pano_id, item.path, config)
             rotation = policy_rotation(row, config.align.policy) if pano is not None else None
-            if write_aligned and rotation is not None:
+            if config.align.write_aligned and rotation is not None:
                 row["aligned_file"] = f"chunks/{chunk.chunk_id}/" + write_upright(
                     pano, rotation, folder, item.pano_id, config.render.jpeg_quality
                 )
             rows.append(row)
         tables.write_table(folder / "alignments.parquet", rows, tables.ALIGNMENTS)
 
-    chunks.write_chunk(chunks_dir(out), chunk, fill)
+    chunks.write_chunk(layout.chunks_dir("align"), chunk, fill)
 
 
-def plan(out: str | Path, config: PipelineConfig) -> list[chunks.Chunk]:
-    """The align chunks of the panoramas ingest accepted (the same chunks as render's)."""
-    return chunks.plan(ingest.panoramas(out), config.pipeline.chunk_digits)
-
-
-def run(
-    out: str | Path,
-    config: PipelineConfig,
-    executor: Executor = Executor(),
-    shard: tuple[int, int] | None = None,
-    write_aligned: bool = False,
-) -> dict:
+def align(ctx: Context) -> dict:
     """Align every chunk not done yet (of this --shard only, if given); merge without --shard.
-    With write_aligned, chunks done without upright copies are done again."""
-    planned = plan(out, config)
-    work = functools.partial(align_chunk, out=Path(out), config=config, write_aligned=write_aligned)
+    With [align] write_aligned, chunks done without upright copies are done again."""
+    layout, config = ctx.layout, ctx.config
+    planned = chunks.panorama_chunks(layout, config)
+    work = functools.partial(align_chunk, layout=layout, config=config)
+    write_aligned = config.align.write_aligned
     lacks_copies = lambda folder: write_aligned and not (folder / "aligned").is_dir()
     ran = chunks.run_chunks(
-        chunks_dir(out),
-        chunks.select_shard(planned, shard),
+        layout.chunks_dir("align"),
+        chunks.select_shard(planned, ctx.shard),
         work,
-        executor,
+        ctx.executor,
         "align",
         redo=lacks_copies,
     )
     summary = {"chunks": len(planned), "chunks_run": ran}
-    if shard is None:
-        summary.update(merge(out, planned))
+    if ctx.shard is None:
+        summary.update(merge(layout, planned))
     return summary
 
 
-def merge(out: str | Path, planned: list[chunks.Chunk]) -> dict:
+def merge(layout: Layout, planned: list[chunks.Chunk]) -> dict:
     """alignments.parquet from the planned chunks, plus ingest's rejections as failed rows."""
     rejected = [
-        _row(item.pano_id, item.path, "failed", reason) for item, reason in ingest.failures(out)
+        _row(item.pano_id, item.path, "failed", reason)
+        for item, reason in layout.rejected_panoramas()
     ]
     table = chunks.merged_table(
-        chunks_dir(out), planned, "alignments.parquet", tables.ALIGNMENTS, ["pano_id"], rejected
+        layout.chunks_dir("align"),
+        planned,
+        "alignments.parquet",
+        tables.ALIGNMENTS,
+        ["pano_id"],
+        rejected,
     )
-    tables.write_arrow(table_path(out), table)
+    tables.write_arrow(layout.alignments_table, table)
     statuses = table["status"].to_pylist()
     return {
         "panoramas": {s: statuses.count(s) for s in sorted(set(statuses))},
@@ -199,18 +173,16 @@ def merge(out: str | Path, planned: list[chunks.Chunk]) -> dict:
     }
 
 
-def rotations(out: str | Path, policy: str) -> dict[str, np.ndarray]:
-    """The R_align (3, 3) to render each panorama of OUT/align/alignments.parquet with,
-    d_pano = R_align^T @ R @ d_c (docs/conventions.md), by pano_id.
+class Align(Stage):
+    name = "align"
+    reads = ("ingest",)
+    chunked = True
 
-    An "ok" panorama maps to its own R_align. One that is no_structure or failed maps to the
-    identity under policy "keep" (rendered as captured) and is absent under policy "skip" (not
-    rendered). A panorama missing from the table (ingested after align ran) is absent too, so
-    callers must run align over the whole ingest table first. Raises FileNotFoundError when
-    align has not been run (callers that make alignment optional check table_path(out)).
-    """
-    if not table_path(out).is_file():
-        raise FileNotFoundError(f"no {table_path(out)}: run `puffin4m align --out {out}` first")
-    rows = tables.read_table(table_path(out)).select(["pano_id", "status", "rotation"]).to_pylist()
-    chosen = {row["pano_id"]: policy_rotation(row, policy) for row in rows}
-    return {pano_id: rotation for pano_id, rotation in chosen.items() if rotation is not None}
+    def run(self, ctx: Context) -> dict:
+        return align(ctx)
+
+    def status(self, ctx: Context) -> dict:
+        return table_status(ctx.layout.alignments_table)
+
+
+STAGE = Align()

@@ -14,15 +14,14 @@ import csv
 import functools
 import hashlib
 import os
-from dataclasses import dataclass
+from collections import Counter
 from pathlib import Path
 
 import pyarrow as pa
-import pyarrow.compute as pc
 
 from puffin4m.engine import tables
-from puffin4m.engine.config import PipelineConfig
-from puffin4m.engine.executor import Executor
+from puffin4m.engine.errors import BadArguments
+from puffin4m.engine.stage import Context, Stage, reason_kind
 from puffin4m.imaging.panorama_io import (
     PanoramaError,
     PanoramaLimits,
@@ -31,24 +30,7 @@ from puffin4m.imaging.panorama_io import (
     probe,
 )
 
-STAGE = "ingest"
 PANO_ID_HEX = 16  # panorama ids are the first 64 bits of the file's SHA-256
-
-
-@dataclass(frozen=True)
-class PanoramaFile:
-    """A panorama to work on: its id and where it is."""
-
-    pano_id: str
-    path: str
-
-
-def stage_dir(out: str | Path) -> Path:
-    return Path(out) / STAGE
-
-
-def table_path(out: str | Path) -> Path:
-    return stage_dir(out) / "panoramas.parquet"
 
 
 def describe(path: Path, limits: PanoramaLimits) -> dict:
@@ -90,7 +72,7 @@ def _read_metadata(path: str | Path | None) -> dict[str, dict[str, str]]:
         reader = csv.DictReader(handle)
         key = next((k for k in ("path", "file") if k in (reader.fieldnames or [])), None)
         if key is None:
-            raise ValueError(f"{path}: needs a 'path' or 'file' column, has {reader.fieldnames}")
+            raise BadArguments(f"{path}: needs a 'path' or 'file' column, has {reader.fieldnames}")
         return {row[key]: {k: v for k, v in row.items() if k != key} for row in reader}
 
 
@@ -102,26 +84,21 @@ def _metadata_for(path: str, pano_dir: Path, metadata: dict) -> dict[str, str]:
     return {}
 
 
-def _previous_rows(out: Path) -> dict[tuple, dict]:
-    if not table_path(out).exists():
+def _previous_rows(table_path: Path) -> dict[tuple, dict]:
+    if not table_path.exists():
         return {}
-    rows = tables.read_table(table_path(out)).to_pylist()
+    rows = tables.read_table(table_path).to_pylist()
     return {(r["path"], r["bytes"], r["mtime_ns"]): r for r in rows}
 
 
-def run(
-    pano_dir: str | Path,
-    out: str | Path,
-    config: PipelineConfig,
-    executor: Executor = Executor(),
-    source: str | None = None,
-    license: str | None = None,
-    meta: str | Path | None = None,
-) -> dict:
-    """Write OUT/ingest/panoramas.parquet for every panorama file under pano_dir."""
-    pano_dir, out = Path(pano_dir), Path(out)
-    metadata = _read_metadata(meta)
-    previous = _previous_rows(out)
+def ingest(ctx: Context) -> dict:
+    """Write OUT/ingest/panoramas.parquet for every panorama file under the input folder."""
+    if ctx.inputs.pano_dir is None:
+        raise BadArguments("ingest needs the folder of panoramas (--pano-dir)")
+    pano_dir, config, executor = Path(ctx.inputs.pano_dir), ctx.config, ctx.executor
+    source, license = ctx.inputs.source, ctx.inputs.license
+    metadata = _read_metadata(ctx.inputs.meta)
+    previous = _previous_rows(ctx.layout.panoramas_table)
     paths = find_panoramas(pano_dir)
     known, todo = [], []
     for path in paths:
@@ -145,7 +122,7 @@ def run(
         if column not in schema.names:
             schema = schema.append(pa.field(column, pa.string()))
     table = pa.Table.from_pylist([{k: r.get(k) for k in schema.names} for r in rows], schema=schema)
-    tables.write_arrow(table_path(out), table.sort_by([("path", "ascending")]))
+    tables.write_arrow(ctx.layout.panoramas_table, table.sort_by([("path", "ascending")]))
     counts = {status: sum(r["status"] == status for r in rows) for status in ("ok", "failed")}
     return {"panoramas": counts, "duplicates": sum(len(r["duplicates"]) for r in rows)}
 
@@ -162,17 +139,22 @@ def _collapse_duplicates(rows: list[dict]) -> list[dict]:
     return list(first.values())
 
 
-def panoramas(out: str | Path) -> list[PanoramaFile]:
-    """The usable panoramas of the ingest table, in id order."""
-    table = tables.read_table(table_path(out)).filter(pc.field("status") == "ok")
-    rows = sorted(zip(table["pano_id"].to_pylist(), table["path"].to_pylist()))
-    return [PanoramaFile(pano_id, path) for pano_id, path in rows]
+class Ingest(Stage):
+    name = "ingest"
+    reads = ()
+    in_shard_jobs = True  # every --shard job plans its chunks from the ingest table
+
+    def run(self, ctx: Context) -> dict:
+        return ingest(ctx)
+
+    def status(self, ctx: Context) -> dict:
+        rejected = ctx.layout.rejected_panoramas()
+        return {
+            "state": "done",
+            "ok": len(ctx.layout.panoramas()),
+            "failed": len(rejected),
+            "reasons": Counter(reason_kind(reason, item.path) for item, reason in rejected),
+        }
 
 
-def failures(out: str | Path) -> list[tuple[PanoramaFile, str]]:
-    """The panoramas ingest rejected, with the reason."""
-    table = tables.read_table(table_path(out)).filter(pc.field("status") != "ok")
-    return [
-        (PanoramaFile(r["pano_id"], r["path"]), r["reason"])
-        for r in table.select(["pano_id", "path", "reason"]).to_pylist()
-    ]
+STAGE = Ingest()

@@ -15,20 +15,14 @@ from pathlib import Path
 import numpy as np
 
 from puffin4m.engine import chunks, tables
-from puffin4m.engine.config import PipelineConfig
-from puffin4m.engine.executor import Executor
+from puffin4m.engine.errors import MissingInput
+from puffin4m.engine.layout import Layout
+from puffin4m.engine.stage import Context, Stage, chunk_status
 from puffin4m.geometry.perspective_fields import camera_map
-from puffin4m.stages import render
-
-STAGE = "perspective_field"
 
 
-def chunks_dir(out: str | Path) -> Path:
-    return Path(out) / STAGE / "chunks"
-
-
-def map_chunk(chunk: chunks.Chunk, out: Path, dtype: str) -> None:
-    labels = tables.read_table(render.chunks_dir(out) / chunk.chunk_id / "labels.parquet")
+def map_chunk(chunk: chunks.Chunk, layout: Layout, dtype: str) -> None:
+    labels = tables.read_table(layout.chunks_dir("render") / chunk.chunk_id / "labels.parquet")
     columns = ["view_id", "roll", "pitch", "vfov", "width", "height"]
 
     def fill(folder: Path) -> None:
@@ -43,33 +37,48 @@ def map_chunk(chunk: chunks.Chunk, out: Path, dtype: str) -> None:
             )
             np.save(folder / f"{row['view_id']}.npy", cmap)
 
-    chunks.write_chunk(chunks_dir(out), chunk, fill)
+    chunks.write_chunk(layout.chunks_dir("perspective_field"), chunk, fill)
 
 
-def plan(
-    out: str | Path, config: PipelineConfig, shard: tuple[int, int] | None = None
-) -> list[chunks.Chunk]:
+def plan(ctx: Context) -> list[chunks.Chunk]:
     """One chunk per render chunk of this shard, fingerprinted by that chunk's labels."""
     planned = []
-    for chunk in chunks.select_shard(render.plan(out, config), shard):
-        labels = render.chunks_dir(out) / chunk.chunk_id / "labels.parquet"
+    render_chunks = chunks.panorama_chunks(ctx.layout, ctx.config)
+    for chunk in chunks.select_shard(render_chunks, ctx.shard):
+        labels = ctx.layout.chunks_dir("render") / chunk.chunk_id / "labels.parquet"
         if not labels.is_file():
-            raise RuntimeError(f"render chunk {chunk.chunk_id} is not done: run render first")
+            raise MissingInput(f"render chunk {chunk.chunk_id} is not done: run render first")
         planned.append(
             chunks.Chunk(chunk.chunk_id, chunk.pano_ids, (), chunks.fingerprint_files([labels]))
         )
     return planned
 
 
-def run(
-    out: str | Path,
-    config: PipelineConfig,
-    executor: Executor = Executor(),
-    shard: tuple[int, int] | None = None,
-    dtype: str = "float16",
-) -> dict:
-    """Maps for every rendered view whose chunk is not mapped yet."""
-    planned = plan(out, config, shard)
-    work = functools.partial(map_chunk, out=Path(out), dtype=dtype)
-    ran = chunks.run_chunks(chunks_dir(out), planned, work, executor, "perspective-field")
-    return {"chunks": len(planned), "chunks_run": ran}
+class PerspectiveField(Stage):
+    """Stored maps, only when [perspective_field] store is on."""
+
+    name = "perspective_field"
+    reads = ("render",)
+    chunked = True
+
+    def enabled(self, ctx: Context) -> bool:
+        return ctx.config.perspective_field.store
+
+    def run(self, ctx: Context) -> dict:
+        """Maps for every rendered view whose chunk is not mapped yet."""
+        planned = plan(ctx)
+        work = functools.partial(
+            map_chunk, layout=ctx.layout, dtype=ctx.config.perspective_field.dtype
+        )
+        folder = ctx.layout.chunks_dir(self.name)
+        ran = chunks.run_chunks(folder, planned, work, ctx.executor, "perspective-field")
+        return {"chunks": len(planned), "chunks_run": ran}
+
+    def status(self, ctx: Context) -> dict:
+        if not self.enabled(ctx):
+            return {"state": "not run"}
+        planned = chunks.panorama_chunks(ctx.layout, ctx.config)
+        return chunk_status(ctx.layout.chunks_dir(self.name), planned)
+
+
+STAGE = PerspectiveField()

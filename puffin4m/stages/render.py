@@ -23,20 +23,15 @@ import pyarrow.compute as pc
 
 from puffin4m.engine import chunks, tables
 from puffin4m.engine.config import PipelineConfig
-from puffin4m.engine.executor import Executor
+from puffin4m.engine.errors import MissingInput
+from puffin4m.engine.layout import Layout, policy_rotation
+from puffin4m.engine.stage import Context, Stage, chunk_status
 from puffin4m.geometry.camera import Camera
 from puffin4m.geometry.sampling import sample_cameras, sample_cross_view, sample_photography
 from puffin4m.geometry.terms import load_vocabulary
 from puffin4m.imaging.panorama_io import Panorama, PanoramaError, encode_jpeg, read_panorama
 from puffin4m.imaging.renderer import render_views
-from puffin4m.stages import align, ingest
 from puffin4m.text import formats
-
-STAGE = "render"
-
-
-def stage_dir(out: str | Path) -> Path:
-    return Path(out) / STAGE
 
 
 def view_id(pano_id: str, index: int) -> str:
@@ -254,7 +249,7 @@ def photography_rows(
     return rows
 
 
-def render_chunk(chunk: chunks.Chunk, out: Path, config: PipelineConfig) -> None:
+def render_chunk(chunk: chunks.Chunk, layout: Layout, config: PipelineConfig) -> None:
     """Render a chunk of panoramas into its own folder, which appears whole."""
 
     def fill(folder: Path) -> None:
@@ -267,7 +262,7 @@ def render_chunk(chunk: chunks.Chunk, out: Path, config: PipelineConfig) -> None
             folder / "status.parquet", [r.status for r in results], tables.RENDER_STATUS
         )
 
-    chunks.write_chunk(chunks_dir(out), chunk, fill)
+    chunks.write_chunk(layout.chunks_dir("render"), chunk, fill)
 
 
 OUTPUT_TABLES = {
@@ -282,10 +277,6 @@ SORT_KEYS = {
 }
 
 
-def chunks_dir(out: str | Path) -> Path:
-    return stage_dir(out) / "chunks"
-
-
 @dataclass(frozen=True)
 class RenderItem:
     """A panorama to render: where it is, the R_align to sample it through (None: as captured),
@@ -297,19 +288,13 @@ class RenderItem:
     skip: str | None = None
 
 
-def plan(out: str | Path, config: PipelineConfig) -> list[chunks.Chunk]:
-    """The render chunks of the panoramas ingest accepted (ids only: what is planned)."""
-    return chunks.plan(ingest.panoramas(out), config.pipeline.chunk_digits)
-
-
-def aligned_plan(
-    out: str | Path, config: PipelineConfig, shard: tuple[int, int] | None = None
-) -> list[chunks.Chunk]:
+def aligned_plan(ctx: Context) -> list[chunks.Chunk]:
     """The chunks of this shard with each panorama's R_align, once the align stage has run
     (else as captured); a chunk is fingerprinted by its alignments, so it is redone when they
     change."""
-    planned = chunks.select_shard(plan(out, config), shard)
-    if not align.chunks_dir(out).is_dir():
+    layout, config = ctx.layout, ctx.config
+    planned = chunks.select_shard(chunks.panorama_chunks(layout, config), ctx.shard)
+    if not layout.chunks_dir("align").is_dir():
         return [
             chunks.Chunk(
                 c.chunk_id, c.pano_ids, tuple(RenderItem(i.pano_id, i.path) for i in c.items)
@@ -318,13 +303,13 @@ def aligned_plan(
         ]
     result = []
     for chunk in planned:
-        table = align.chunks_dir(out) / chunk.chunk_id / "alignments.parquet"
+        table = layout.chunks_dir("align") / chunk.chunk_id / "alignments.parquet"
         if not table.is_file():
-            raise RuntimeError(f"align chunk {chunk.chunk_id} is not done: run align first")
+            raise MissingInput(f"align chunk {chunk.chunk_id} is not done: run align first")
         rows = {row["pano_id"]: row for row in tables.read_rows(table)}
         items = []
         for item in chunk.items:
-            rotation = align.policy_rotation(rows[item.pano_id], config.align.policy)
+            rotation = policy_rotation(rows[item.pano_id], config.align.policy)
             skip = (
                 None
                 if rotation is not None
@@ -354,59 +339,46 @@ def has_failures(folder: Path) -> bool:
     return bool(pc.any(pc.not_equal(status["status"], "ok")).as_py())
 
 
-def run(
-    out: str | Path,
-    config: PipelineConfig,
-    executor: Executor = Executor(),
-    shard: tuple[int, int] | None = None,
-    retry_failed: bool = False,
-) -> dict:
+def render(ctx: Context) -> dict:
     """Render every chunk not done yet (of this --shard only, if given); merge without --shard."""
-    planned = plan(out, config)
-    work = functools.partial(render_chunk, out=Path(out), config=config)
+    planned = chunks.panorama_chunks(ctx.layout, ctx.config)
+    work = functools.partial(render_chunk, layout=ctx.layout, config=ctx.config)
     ran = chunks.run_chunks(
-        chunks_dir(out),
-        aligned_plan(out, config, shard),
+        ctx.layout.chunks_dir("render"),
+        aligned_plan(ctx),
         work,
-        executor,
+        ctx.executor,
         "render",
-        redo=has_failures if retry_failed else lambda folder: False,
+        redo=has_failures if ctx.retry_failed else lambda folder: False,
     )
     summary = {"chunks": len(planned), "chunks_run": ran}
-    if shard is None:
-        summary.update(merge(out, planned))
+    if ctx.shard is None:
+        summary.update(merge(ctx.layout, planned))
     return summary
 
 
-def captionable_views(out: str | Path) -> list[dict]:
-    """The views a vision-language model describes: every single view, and every cross-view
-    target (keyed by its pair id, whose description the pair's texts need)."""
-    labels_path = stage_dir(out) / "labels.parquet"
-    if not labels_path.is_file():
-        raise FileNotFoundError(f"no {labels_path}: run `puffin4m render` first")
-    pairs_path = stage_dir(out) / "cross_view.parquet"
-    targets = tables.read_table(pairs_path).to_pylist() if pairs_path.is_file() else []
-    return tables.read_table(labels_path).to_pylist() + [
-        {**row, "view_id": row["pair_id"]} for row in targets
-    ]
-
-
-def merge(out: str | Path, planned: list[chunks.Chunk]) -> dict:
+def merge(layout: Layout, planned: list[chunks.Chunk]) -> dict:
     """labels.parquet and status.parquet from the planned chunks, plus ingest's rejections."""
     rejected = [
-        _status(item.pano_id, item.path, "failed", reason) for item, reason in ingest.failures(out)
+        _status(item.pano_id, item.path, "failed", reason)
+        for item, reason in layout.rejected_panoramas()
     ]
     merged = {
         "status": chunks.merged_table(
-            chunks_dir(out), planned, "status.parquet", tables.RENDER_STATUS, ["path"], rejected
+            layout.chunks_dir("render"),
+            planned,
+            "status.parquet",
+            tables.RENDER_STATUS,
+            ["path"],
+            rejected,
         )
     }
     for name, schema in OUTPUT_TABLES.items():
         merged[name] = chunks.merged_table(
-            chunks_dir(out), planned, f"{name}.parquet", schema, SORT_KEYS[name]
+            layout.chunks_dir("render"), planned, f"{name}.parquet", schema, SORT_KEYS[name]
         )
     for name, table in merged.items():
-        tables.write_arrow(stage_dir(out) / f"{name}.parquet", table)
+        tables.write_arrow(layout.render_table(name), table)
     status = merged["status"]
     labels = merged["labels"]
     counts = status.group_by("status").aggregate([("pano_id", "count")]).to_pylist()
@@ -417,3 +389,19 @@ def merge(out: str | Path, planned: list[chunks.Chunk]) -> dict:
         "groups": len(set(merged["photography"]["group_id"].to_pylist())),
         "views_invalid": int(pc.sum(status["views_invalid"]).as_py() or 0),
     }
+
+
+class Render(Stage):
+    name = "render"
+    reads = ("ingest", "align")
+    chunked = True
+
+    def run(self, ctx: Context) -> dict:
+        return render(ctx)
+
+    def status(self, ctx: Context) -> dict:
+        planned = chunks.panorama_chunks(ctx.layout, ctx.config)
+        return chunk_status(ctx.layout.chunks_dir("render"), planned, "status.parquet")
+
+
+STAGE = Render()

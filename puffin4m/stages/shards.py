@@ -1,406 +1,83 @@
-"""Stage `shards`: every sample joined into WebDataset tar shards per task set.
+"""Stage `shards`: every training sample joined into WebDataset tar shards per task set.
 
-Layout of OUT/shards/:
-  single-000000.tar ...            samples shuffled across panoramas by a seeded permutation,
-                                   members of a sample adjacent, keys without dots
-  single-000000.index.parquet ...  per shard: key, byte offset and size in the tar, camera
-  single.wids.json                 the dataset index (wids form): shards with sample counts
-  single.plan.json                 what the shards were cut from (a changed plan rewrites them)
-  stats.json, README.md            statistics and the dataset card
-
-Shard boundaries are planned up front from file sizes (count and byte targets), so every shard
-is an independent work item, written aside and renamed: a killed run resumes where it stopped
-and the bytes are the same for any executor.
+The samples are the rows of the render stage's tables (single views, cross-view pairs) and
+the aesthetic stage's labelled groups, from training panoramas only: the split is an
+allow-list (no split, no shards), so a held-out or later-ingested panorama never leaks into
+training. The format is `puffin4m.outputs.webdataset`; `dataset(ctx)` is what every writer
+(`puffin4m export --layout NAME`) takes.
 """
 
 from __future__ import annotations
 
-import functools
-import hashlib
-import io
 import json
-import math
-from collections import Counter
-from collections.abc import Callable
-from dataclasses import dataclass
-from pathlib import Path
-
-import numpy as np
-import pyarrow.parquet as pq
 
 from puffin4m.engine import tables
-from puffin4m.engine.atomic import remove_temporaries, write_bytes
-from puffin4m.engine.config import PipelineConfig
-from puffin4m.engine.executor import Executor
-from puffin4m.geometry.perspective_fields import camera_map
-from puffin4m.geometry.sampling import seeded_rng
-from puffin4m.outputs import samples
-from puffin4m.outputs.tar import shard_name, shard_paths, tar_member_bytes, wids_index, write_shard
-from puffin4m.stages import aesthetic, caption, ingest, render, split
+from puffin4m.engine.layout import Layout
+from puffin4m.engine.stage import Context, Stage
+from puffin4m.outputs import WRITERS
+from puffin4m.outputs.dataset import TASK_SETS, Dataset, TaskSet
 
-STAGE = "shards"
-_JSON_ESTIMATE = 2048  # bytes planned for a sample's json member (they are about 1-1.5 KB)
+_INITIAL_TERMS = ("roll_term", "pitch_term", "vfov_term", "vocabulary")
 
 
-def stage_dir(out: str | Path) -> Path:
-    return Path(out) / STAGE
-
-
-@dataclass(frozen=True)
-class ShardSpec:
-    task: str  # name of its TaskSet
-    index: int
-    rows: tuple  # label rows (dicts), in shard order
-
-
-def _encoded(document: dict) -> bytes:
-    return json.dumps(document, sort_keys=True, ensure_ascii=False).encode()
-
-
-def _npy_bytes(array: np.ndarray) -> bytes:
-    buffer = io.BytesIO()
-    np.save(buffer, array)
-    return buffer.getvalue()
-
-
-def _map_bytes(height: int, width: int, dtype: str) -> int:
-    return len(_npy_bytes(np.zeros((3, height, width), dtype)))
-
-
-@dataclass(frozen=True)
-class TaskSet:
-    """A task set's shards: where its rows come from, the key column, the image members
-    (member name, file column) and the json document of a row. The main image is `jpg`; its
-    camera is the row's roll, pitch, yaw, vfov, width and height."""
-
-    name: str
-    rows: Callable[[Path], list[dict]]  # every row of the task, any panorama
-    key: str
-    images: tuple[tuple[str, str], ...]
-    document: Callable[[dict, dict, dict | None], dict]
-
-
-def render_table(name: str) -> Callable[[Path], list[dict]]:
-    return lambda out: tables.read_table(render.stage_dir(out) / f"{name}.parquet").to_pylist()
-
-
-def _guidance_rows(out: Path) -> list[dict]:
+def guidance_rows(layout: Layout) -> list[dict]:
     """Photography samples of the groups the aesthetic stage labelled (none before it ran),
     with the photographic terms of their initial views."""
     initial = {
-        row["group_id"]: row for row in render_table("photography")(out) if row["member"] == 0
+        row["group_id"]: row for row in layout.render_rows("photography") if row["member"] == 0
     }
-    terms = ("roll_term", "pitch_term", "vfov_term", "vocabulary")
     return [
-        {**{k: initial[row["group_id"]][k] for k in terms}, **row}
-        for row in aesthetic.guidance_rows(out)
+        {**{k: initial[row["group_id"]][k] for k in _INITIAL_TERMS}, **row}
+        for row in layout.guidance_rows()
     ]
 
 
-TASK_SETS = (
-    TaskSet("single", render_table("labels"), "view_id", (("jpg", "file"),), samples.single_view),
-    TaskSet(
-        "cross_view",
-        render_table("cross_view"),
-        "pair_id",
-        (("init.jpg", "init_file"), ("jpg", "file")),
-        samples.cross_view,
-    ),
-    TaskSet(
-        "photography",
-        _guidance_rows,
-        "group_id",
-        (("jpg", "file"), ("best.jpg", "best_file")),
-        samples.photography,
-    ),
-)
-TASKS = {task.name: task for task in TASK_SETS}
+RENDER_TABLES = {"single": "labels", "cross_view": "cross_view"}  # task set -> render table
 
 
-def sample_members(
-    task: TaskSet,
-    row: dict,
-    render_folder: Path,
-    panorama: dict,
-    captions: dict | None,
-    with_maps: bool,
-    map_dtype: str,
-) -> dict[str, bytes]:
-    """The members of one sample: its images, its json, optionally the main view's map."""
-    members = {
-        "__key__": row[task.key],
-        **{name: (render_folder / row[column]).read_bytes() for name, column in task.images},
-        "json": _encoded(task.document(row, panorama, captions)),
-    }
-    if with_maps:
-        members["camera.npy"] = _npy_bytes(
-            camera_map(
-                row["roll"],
-                row["pitch"],
-                row["vfov"],
-                row["width"],
-                row["height"],
-                dtype=np.dtype(map_dtype),
-            )
-        )
-    return members
+def task_rows(layout: Layout, task: TaskSet) -> list[dict]:
+    """Every row of a task set, any panorama."""
+    if task.name == "photography":
+        return guidance_rows(layout)
+    return layout.render_rows(RENDER_TABLES[task.name])
 
 
-def write_one(
-    spec: ShardSpec, out: Path, panoramas: dict, with_maps: bool, map_dtype: str
-) -> tuple[str, int, int]:
-    """Write one shard and its index; returns (file name, samples, bytes)."""
-    folder, task = stage_dir(out), TASKS[spec.task]
-    name = shard_name(spec.task, spec.index)
-    captions = captions_of(out, [row[task.key] for row in spec.rows])
-    members = (
-        sample_members(
-            task,
-            row,
-            render.stage_dir(out),
-            panoramas[row["pano_id"]],
-            captions.get(row[task.key]),
-            with_maps,
-            map_dtype,
-        )
-        for row in spec.rows
+def training_rows(layout: Layout, task: TaskSet = TASK_SETS[0]) -> list[dict]:
+    """A task's rows from training panoramas only, in key order."""
+    train = layout.train_ids()
+    rows = (row for row in task_rows(layout, task) if row["pano_id"] in train)
+    return sorted(rows, key=lambda row: row[task.key])
+
+
+def dataset(ctx: Context) -> Dataset:
+    """The training samples of OUT, for any writer."""
+    ingested = tables.read_table(ctx.layout.panoramas_table).to_pylist()
+    return Dataset(
+        ctx.layout,
+        {task.name: training_rows(ctx.layout, task) for task in TASK_SETS},
+        {row["pano_id"]: row for row in ingested},
+        ctx.config.seed,
     )
-    spans = write_shard(folder / name, members)
-    index_rows = [
-        {
-            **span,
-            "shard": name,
-            "pano_id": row["pano_id"],
-            "roll": row["roll"],
-            "pitch": row["pitch"],
-            "yaw": row["yaw"],
-            "vfov": row["vfov"],
+
+
+class Shards(Stage):
+    name = "shards"
+    reads = ("ingest", "split", "render", "caption", "aesthetic")
+
+    def run(self, ctx: Context) -> dict:
+        """Write the shards of every task set whose plan is not written yet."""
+        writer = WRITERS["webdataset"]
+        return writer.write(dataset(ctx), ctx.layout.shards_dir, ctx.config.shards, ctx.executor)
+
+    def status(self, ctx: Context) -> dict:
+        plans = sorted(ctx.layout.shards_dir.glob("*.wids.json"))
+        if not plans:
+            return {"state": "pending"}
+        counts = {
+            p.name.split(".")[0]: sum(s["nsamples"] for s in json.loads(p.read_text())["shardlist"])
+            for p in plans
         }
-        for span, row in zip(spans, spec.rows)
-    ]
-    tables.write_table(
-        folder / name.replace(".tar", ".index.parquet"), index_rows, tables.SHARD_INDEX
-    )
-    return name, len(spans), (folder / name).stat().st_size
+        return {"state": "done", **counts}
 
 
-def captions_of(out: Path, keys: list[str]) -> dict[str, dict[str, str]]:
-    """{key: {pass: text}} of the accepted captions of these samples only (a shard's worth)."""
-    path = caption.table_path(out)
-    if not path.exists():
-        return {}
-    table = pq.read_table(
-        path,
-        columns=["view_id", "pass", "text", "status"],
-        filters=[("view_id", "in", keys), ("status", "=", "ok")],
-    )
-    found: dict[str, dict[str, str]] = {}
-    for row in table.to_pylist():
-        found.setdefault(row["view_id"], {})[row["pass"]] = row["text"]
-    return found
-
-
-def plan_shards(
-    rows: list[dict], task: str, seed: int, max_samples: int, max_bytes: int, sizes: list[int]
-) -> list[ShardSpec]:
-    """Shuffle rows (in key order) by a seeded permutation, then cut into shards by count and
-    estimated bytes."""
-    order = seeded_rng(seed, "shards", task).permutation(len(rows))
-    specs, current, current_bytes = [], [], 0
-    for position in order:
-        if current and (len(current) >= max_samples or current_bytes + sizes[position] > max_bytes):
-            specs.append(ShardSpec(task, len(specs), tuple(current)))
-            current, current_bytes = [], 0
-        current.append(rows[position])
-        current_bytes += sizes[position]
-    if current:
-        specs.append(ShardSpec(task, len(specs), tuple(current)))
-    return specs
-
-
-def _plan_digest(
-    task: TaskSet, specs: list[ShardSpec], with_maps: bool, map_dtype: str, out: Path
-) -> str:
-    """What the shards are made of: rows per shard, maps, and the captions' bytes."""
-    digest = hashlib.sha256(f"{with_maps}:{map_dtype}".encode())
-    if caption.table_path(out).exists():
-        digest.update(caption.table_path(out).read_bytes())
-    for spec in specs:
-        digest.update(f"|{spec.index}:".encode())
-        digest.update(",".join(row[task.key] for row in spec.rows).encode())
-    return digest.hexdigest()
-
-
-def training_rows(out: Path, task: TaskSet | None = None) -> list[dict]:
-    """A task's rows (single views by default) from training panoramas only, in key order: the
-    split is an allow-list (no split, no shards), so a held-out or later-ingested panorama
-    never leaks into training."""
-    task = task or TASK_SETS[0]
-    train = split.train_ids(out)
-    return sorted(
-        (row for row in task.rows(out) if row["pano_id"] in train), key=lambda row: row[task.key]
-    )
-
-
-def run(
-    out: str | Path,
-    config: PipelineConfig,
-    executor: Executor = Executor(),
-    with_camera_maps: bool | None = None,
-) -> dict:
-    """Write the shards of every task set whose plan is not written yet."""
-    out = Path(out)
-    settings = config.shards
-    with_maps = settings.with_camera_maps if with_camera_maps is None else with_camera_maps
-    folder = stage_dir(out)
-    folder.mkdir(parents=True, exist_ok=True)
-    remove_temporaries(folder)
-    ingested = tables.read_table(ingest.table_path(out)).to_pylist()
-    panoramas = {row["pano_id"]: row for row in ingested}
-    summary, task_rows = {}, {}
-    for task in TASK_SETS:
-        rows = task_rows[task.name] = training_rows(out, task)
-        map_size = (
-            tar_member_bytes(_map_bytes(rows[0]["height"], rows[0]["width"], settings.map_dtype))
-            if with_maps and rows
-            else 0
-        )
-        sizes = [
-            sum(
-                tar_member_bytes((render.stage_dir(out) / row[column]).stat().st_size)
-                for _, column in task.images
-            )
-            + tar_member_bytes(_JSON_ESTIMATE)
-            + map_size
-            for row in rows
-        ]
-        specs = plan_shards(
-            rows, task.name, config.seed, settings.max_samples, settings.max_bytes, sizes
-        )
-        digest = _plan_digest(task, specs, with_maps, settings.map_dtype, out)
-        todo = _reset_if_replanned(folder, task.name, specs, digest)
-        work = functools.partial(
-            write_one,
-            out=out,
-            panoramas=panoramas,
-            with_maps=with_maps,
-            map_dtype=settings.map_dtype,
-        )
-        for _ in executor.map(work, todo, desc=f"shards {task.name}", unit="shard"):
-            pass
-        shards = [
-            (p.name, len(spec.rows), p.stat().st_size)
-            for p, spec in zip(shard_paths(folder, task.name), specs)
-        ]
-        index = wids_index(f"puffin4m-{task.name}", shards)
-        write_bytes(
-            folder / f"{task.name}.wids.json", (json.dumps(index, indent=1) + "\n").encode()
-        )
-        summary[task.name] = {"samples": len(rows), "shards": len(specs)}
-    stats = statistics(task_rows[TASK_SETS[0].name], ingested, summary)
-    write_bytes(
-        folder / "stats.json", (json.dumps(stats, indent=1, sort_keys=True) + "\n").encode()
-    )
-    write_bytes(folder / "README.md", dataset_card(stats).encode())
-    return summary
-
-
-def _reset_if_replanned(
-    folder: Path, task: str, specs: list[ShardSpec], digest: str
-) -> list[ShardSpec]:
-    """Shards still to write; everything of the task is removed first if the plan changed."""
-    plan_file = folder / f"{task}.plan.json"
-    previous = json.loads(plan_file.read_text())["digest"] if plan_file.exists() else None
-    if previous != digest:
-        for path in shard_paths(folder, task) + sorted(folder.glob(f"{task}-*.index.parquet")):
-            path.unlink()
-        write_bytes(plan_file, json.dumps({"digest": digest, "shards": len(specs)}).encode())
-    done = {p.name for p in folder.glob(f"{task}-*.index.parquet")}
-    return [
-        s for s in specs if shard_name(task, s.index).replace(".tar", ".index.parquet") not in done
-    ]
-
-
-def _histogram(values_deg: np.ndarray, low: float, high: float, width: float) -> dict:
-    edges = np.arange(low, high + width, width)
-    counts, _ = np.histogram(values_deg, bins=edges)
-    return {"edges_deg": edges.tolist(), "counts": counts.tolist()}
-
-
-def statistics(rows: list[dict], panoramas: list[dict], summary: dict) -> dict:
-    """Counts, camera distributions, term cells, sources and licences of what was sharded."""
-    used = {row["pano_id"] for row in rows}
-    angles = {k: np.degrees([row[k] for row in rows]) for k in ("roll", "pitch", "vfov", "yaw")}
-    ranges = {"roll": (-90, 90, 5), "pitch": (-90, 90, 5), "vfov": (0, 180, 5), "yaw": (0, 360, 15)}
-    cells = Counter(f"{r['roll_term']} | {r['pitch_term']} | {r['vfov_term']}" for r in rows)
-    return {
-        "tasks": summary,
-        "panoramas": len(used),
-        "views": len(rows),
-        "histograms": {k: _histogram(angles[k], *ranges[k]) for k in angles},
-        "term_cells": dict(sorted(cells.items())),
-        "terms": {
-            p: dict(Counter(r[f"{p}_term"] for r in rows)) for p in ("roll", "pitch", "vfov")
-        },
-        "sources": dict(Counter(str(p["source"]) for p in panoramas if p["pano_id"] in used)),
-        "licenses": dict(Counter(str(p["license"]) for p in panoramas if p["pano_id"] in used)),
-        "upsampling_factor_median": float(np.median([r["upsampling_factor"] for r in rows]))
-        if rows
-        else math.nan,
-    }
-
-
-def dataset_card(stats: dict) -> str:
-    """README.md of the shards folder: what is in it, where it comes from, how to read it."""
-    tasks = "\n".join(
-        f"| {task} | {facts['samples']} | {facts['shards']} |"
-        for task, facts in stats["tasks"].items()
-    )
-    terms = "\n".join(
-        f"| {parameter} | {term} | {count} |"
-        for parameter, counts in stats["terms"].items()
-        for term, count in sorted(counts.items())
-    )
-    sources = "\n".join(f"| {source} | {count} |" for source, count in stats["sources"].items())
-    licenses = "\n".join(f"| {license} | {count} |" for license, count in stats["licenses"].items())
-    return f"""# puffin4m dataset
-
-Camera-centric samples rendered from {stats["panoramas"]} panoramas ({stats["views"]} views) by
-puffin4m, following the Puffin-4M recipe. Each sample has `jpg` (the crop), `json` (camera in
-radians and degrees, photographic terms, texts, captions when a model made them, panorama id,
-source, licence; layout in `schemas/sample.schema.json`) and optionally `camera.npy` (the
-Perspective Field: up_x, up_y, latitude divided by pi/2, channel first).
-
-| task | samples | shards |
-|---|---|---|
-{tasks}
-
-## Photographic terms
-
-| parameter | term | views |
-|---|---|---|
-{terms}
-
-Camera histograms (5-degree bins) are in `stats.json`; the median upsampling factor
-(panorama pixels per crop pixel at the centre) is {stats["upsampling_factor_median"]:.3f}.
-
-## Sources and licences (panoramas)
-
-| source | panoramas |
-|---|---|
-{sources}
-
-| licence | panoramas |
-|---|---|
-{licenses}
-
-## Reading
-
-```python
-import webdataset as wds
-dataset = wds.WebDataset("single-{{000000..000009}}.tar").decode("rgb")
-import wids
-dataset = wids.ShardListDataset("single.wids.json")
-from puffin4m.outputs.reader import camera_map_from_sample  # the camera map of any sample
-```
-"""
+STAGE = Shards()

@@ -2,7 +2,7 @@
 
 OUT/split/split.parquet has one row per usable panorama: pano_id, split (train or heldout),
 group (smallest id of its near duplicates) and phash. The shards stage trains only on
-`train_ids(OUT)`; the benchmarks are built only from `heldout_ids(OUT)`.
+`Layout.train_ids()`; the benchmarks are built only from `Layout.heldout_ids()`.
 
 A panorama's hash is a function of its content, and its id is its content hash, so a re-run
 reuses the hashes already in the table and decodes only new panoramas (and failed ones).
@@ -26,18 +26,17 @@ from __future__ import annotations
 
 import functools
 import hashlib
+from collections import Counter
 from pathlib import Path
 
 import cv2
 import numpy as np
-import pyarrow.compute as pc
 
 from puffin4m.engine import tables
 from puffin4m.engine.config import PipelineConfig
-from puffin4m.engine.executor import Executor
+from puffin4m.engine.layout import PanoramaFile
+from puffin4m.engine.stage import Context, Stage
 from puffin4m.imaging.panorama_io import PanoramaError, read_panorama
-from puffin4m.stages import ingest
-from puffin4m.stages.ingest import PanoramaFile
 
 HASH_SIZE = 8  # 8 x 8 DCT coefficients: a 64-bit hash
 THUMBNAIL_SIZE = 32
@@ -119,17 +118,6 @@ def assign_split(
     return result
 
 
-STAGE = "split"
-
-
-def stage_dir(out: str | Path) -> Path:
-    return Path(out) / STAGE
-
-
-def table_path(out: str | Path) -> Path:
-    return stage_dir(out) / "split.parquet"
-
-
 def hash_panorama(item: PanoramaFile, config: PipelineConfig) -> dict:
     """{pano_id, phash (16 hex digits or None), reason} of one panorama."""
     try:
@@ -139,18 +127,18 @@ def hash_panorama(item: PanoramaFile, config: PipelineConfig) -> dict:
     return {"pano_id": item.pano_id, "phash": f"{perceptual_hash(pano.rgb):016x}", "reason": None}
 
 
-def _previous_hashes(out: Path) -> dict[str, dict]:
-    if not table_path(out).exists():
+def _previous_hashes(table_path: Path) -> dict[str, dict]:
+    if not table_path.exists():
         return {}
-    rows = tables.read_table(table_path(out)).select(["pano_id", "phash", "reason"]).to_pylist()
+    rows = tables.read_table(table_path).select(["pano_id", "phash", "reason"]).to_pylist()
     return {row["pano_id"]: row for row in rows if row["phash"] is not None}
 
 
-def run(out: str | Path, config: PipelineConfig, executor: Executor = Executor()) -> dict:
+def split(ctx: Context) -> dict:
     """Write OUT/split/split.parquet for every ok panorama of OUT/ingest."""
-    out = Path(out)
-    previous = _previous_hashes(out)
-    items = ingest.panoramas(out)
+    config, executor = ctx.config, ctx.executor
+    previous = _previous_hashes(ctx.layout.split_table)
+    items = ctx.layout.panoramas()
     todo = [item for item in items if item.pano_id not in previous]
     hashed = {
         row["pano_id"]: row
@@ -168,7 +156,7 @@ def run(out: str | Path, config: PipelineConfig, executor: Executor = Executor()
     )
     for row, (group, side) in zip(rows, sides):
         row.update(group=group, split=side)
-    tables.write_table(table_path(out), rows, tables.SPLIT)
+    tables.write_table(ctx.layout.split_table, rows, tables.SPLIT)
     groups = [row["group"] for row in rows]
     return {
         "panoramas": len(rows),
@@ -178,20 +166,19 @@ def run(out: str | Path, config: PipelineConfig, executor: Executor = Executor()
     }
 
 
-def _ids(out: str | Path, side: str) -> frozenset[str]:
-    path = table_path(out)
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: no held-out split yet; run `puffin4m split {out}`")
-    table = tables.read_table(path).filter(pc.field("split") == side)
-    return frozenset(table["pano_id"].to_pylist())
+class Split(Stage):
+    name = "split"
+    reads = ("ingest",)
+
+    def run(self, ctx: Context) -> dict:
+        return split(ctx)
+
+    def status(self, ctx: Context) -> dict:
+        rows = tables.read_rows(ctx.layout.split_table)
+        if not rows:
+            return {"state": "pending"}
+        sides = Counter(row["split"] for row in rows)
+        return {"state": "done", **{side: sides[side] for side in (TRAIN, HELDOUT)}}
 
 
-def heldout_ids(out: str | Path) -> frozenset[str]:
-    """Panoramas reserved for the benchmarks."""
-    return _ids(out, HELDOUT)
-
-
-def train_ids(out: str | Path) -> frozenset[str]:
-    """Panoramas the training shards may use; one missing from the split table (ingested after
-    the split ran) is in neither set, so it is never trained on by accident."""
-    return _ids(out, TRAIN)
+STAGE = Split()

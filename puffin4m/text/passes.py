@@ -16,16 +16,18 @@ why there is none), or the view is `Skipped` (its request could not be built).
 
 from __future__ import annotations
 
-import json
 import re
-from collections.abc import Callable, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from puffin4m.engine.config import AestheticConfig, CaptionConfig
 from puffin4m.geometry.terms import PARAMETERS, Vocabulary
 from puffin4m.text import validate
 from puffin4m.text.prompts import load_prompt
-from puffin4m.vlm.requests import chat_data, data_key
+from puffin4m.vlm.answers import as_input
+from puffin4m.vlm.cache import ResponseCache
+from puffin4m.vlm.requests import Request, Skipped, Verdict, chat_data, data_key
 
 CRITERIA = (
     "viewpoint_creativity",
@@ -69,91 +71,6 @@ CAPTION_PASSES = (
 SCORING_PASSES = tuple(Pass(criterion, True, None, "aesthetic_") for criterion in CRITERIA)
 PASSES = {p.name: p for p in CAPTION_PASSES + SCORING_PASSES}
 PASS_ORDER = tuple(p.name for p in CAPTION_PASSES)  # each after the pass it takes input from
-
-
-@dataclass(frozen=True)
-class Verdict:
-    """A response judged: `text` when accepted, else `reason`; `raw` is the answer as given."""
-
-    text: str | None
-    reason: str | None
-    raw: str | None = None
-    finish_reason: str | None = None
-    model: str | None = None
-
-
-@dataclass(frozen=True)
-class Request:
-    """One pass's request for one view: the body as sent (canonical JSON), its key, and the
-    check its answers must pass."""
-
-    view_id: str
-    pass_name: str
-    model: str
-    data: bytes
-    key: str
-    template_hash: str
-    check: Callable[[dict], Verdict]
-
-    @property
-    def body(self) -> dict:
-        return json.loads(self.data)
-
-
-@dataclass(frozen=True)
-class Result:
-    """Where one view's request ended: its cache record, or its status and the reason there is
-    no record (`failed`: errors up to the attempt cap; `pending`: not answered yet)."""
-
-    view_id: str
-    pass_name: str
-    key: str
-    template_hash: str
-    record: dict | None
-    reason: str | None
-    cached: bool  # no request was sent for this view in this run
-    status_without_record: str = "failed"
-    attempts_without_record: int = 0
-
-    @property
-    def status(self) -> str:
-        return self.record["status"] if self.record else self.status_without_record
-
-    @property
-    def attempts(self) -> int:
-        return self.record["attempts"] if self.record else self.attempts_without_record
-
-
-@dataclass(frozen=True)
-class Skipped:
-    """A view whose request could not be built: its crop is unreadable (failed) or its input
-    text is missing (failed or pending, as that input is)."""
-
-    view_id: str
-    pass_name: str
-    status: str
-    reason: str
-
-
-def result_of(
-    request: Request,
-    record: dict | None,
-    reason: str | None = None,
-    cached: bool = True,
-    status: str = "failed",
-    attempts: int = 0,
-) -> Result:
-    return Result(
-        request.view_id,
-        request.pass_name,
-        request.key,
-        request.template_hash,
-        record,
-        reason,
-        cached,
-        status,
-        attempts,
-    )
 
 
 def _variables(pass_: Pass, label: Mapping, input_text: str | None) -> dict:
@@ -205,3 +122,58 @@ def build_request(
         return judge(pass_, response, label, vocabulary)
 
     return Request(label["view_id"], pass_.name, model, data, data_key(data), prompt.hash, check)
+
+
+@dataclass(frozen=True)
+class ViewRequests:
+    """Builds the request of any pass for any view of one output folder."""
+
+    render_folder: Path
+    settings: CaptionConfig | AestheticConfig
+    models: Mapping[str, str]
+    vocabulary: Vocabulary
+    prompts: Path | None
+
+    def input_pass(self, pass_name: str) -> str | None:
+        return PASSES[pass_name].input_pass
+
+    def build(self, pass_name: str, label: dict, input_text: str | None = None) -> Request:
+        return build_request(
+            PASSES[pass_name],
+            label,
+            self.render_folder / label["file"],
+            self.models[pass_name],
+            self.settings.params(pass_name),
+            self.vocabulary,
+            input_text,
+            self.prompts,
+        )
+
+    def item(self, pass_name: str, label: dict, given: dict | None = None) -> Request | Skipped:
+        """The request of one pass for one view, or Skipped: the crop is unreadable, or the
+        pass's input (`given`: the input pass's record, or its status and reason) is not ok."""
+        input_pass = PASSES[pass_name].input_pass
+        if input_pass is not None and (given is None or given["status"] != "ok"):
+            return Skipped(
+                label["view_id"],
+                pass_name,
+                given["status"] if given else "pending",
+                f"needs the {input_pass} pass: " + (given["reason"] if given else "no answer yet"),
+            )
+        try:
+            return self.build(pass_name, label, given["text"] if input_pass else None)
+        except OSError as error:
+            return Skipped(label["view_id"], pass_name, "failed", f"cannot read the crop: {error}")
+
+    def input_of(self, pass_name: str, label: dict, cache: ResponseCache) -> dict | None:
+        """The cache record of a pass's input for one view (None: not answered)."""
+        item = self.item(PASSES[pass_name].input_pass, label)
+        return as_input(item) if isinstance(item, Skipped) else cache.get(item.key)
+
+    def items(
+        self, pass_name: str, labels: Sequence[dict], cache: ResponseCache
+    ) -> Iterator[Request | Skipped]:
+        """The item of every view, built lazily, inputs taken from the cache."""
+        for label in labels:
+            given = self.input_of(pass_name, label, cache) if PASSES[pass_name].input_pass else None
+            yield self.item(pass_name, label, given)

@@ -1,8 +1,8 @@
-"""Prompt templates: one Jinja2 file per prompt in the repository's `prompts/` folder.
+"""Prompt templates: one Jinja2 file per prompt in `puffin4m/prompts/` (package data).
 
-The folder is found beside the package (`<checkout>/prompts`, for a checkout or an editable
-install); the environment variable `PUFFIN4M_PROMPTS`, or an explicit folder, points elsewhere,
-e.g. to try new wording without editing the checkout. Each template is versioned by the SHA-256
+The templates ship inside the package, so an installed wheel has them; the environment
+variable `PUFFIN4M_PROMPTS`, or an explicit folder, points elsewhere, e.g. to try new wording
+without editing the package. Each template is versioned by the SHA-256
 of its file text (`Prompt.hash`, 12 hex digits), stored with every output made from it, so a
 change of wording is visible in the data and never mixes silently with the old one.
 """
@@ -13,13 +13,16 @@ import hashlib
 import os
 from dataclasses import dataclass
 from functools import cache
+from importlib import resources
 from pathlib import Path
 
 import jinja2
 from jinja2 import meta
 
+from puffin4m.engine.errors import MissingInput
+
 PROMPTS_ENV = "PUFFIN4M_PROMPTS"
-DEFAULT_DIR = Path(__file__).resolve().parents[1] / "prompts"
+DEFAULT_DIR = Path(str(resources.files("puffin4m") / "prompts"))
 SUFFIX = ".j2"
 
 _ENVIRONMENT = jinja2.Environment(
@@ -48,7 +51,7 @@ class Prompt:
 
 
 def prompts_dir(directory: str | Path | None = None) -> Path:
-    """The templates folder: `directory`, else $PUFFIN4M_PROMPTS, else <checkout>/prompts."""
+    """The templates folder: `directory`, else $PUFFIN4M_PROMPTS, else the package's own."""
     return _folder(str(directory) if directory else None, os.environ.get(PROMPTS_ENV))
 
 
@@ -56,10 +59,7 @@ def prompts_dir(directory: str | Path | None = None) -> Path:
 def _folder(directory: str | None, from_environment: str | None) -> Path:
     folder = Path(directory or from_environment or DEFAULT_DIR)
     if not folder.is_dir():
-        raise FileNotFoundError(
-            f"prompt templates folder {folder} not found: run from a checkout "
-            f"(editable install) or set {PROMPTS_ENV}"
-        )
+        raise MissingInput(f"prompt templates folder {folder} not found (see ${PROMPTS_ENV})")
     return folder.resolve()
 
 

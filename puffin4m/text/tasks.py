@@ -1,8 +1,8 @@
 """The training texts of each Puffin task for one sample: its prompt and its answer.
 
 Pure functions of label rows (OUT/render/labels.parquet), a view's captions (pass name -> text,
-only the passes that succeeded: `stages.caption.load_captions`) and the prompt templates.
-Numbers are in the formats of docs/conventions.md (`texts`). A text that needs a caption the
+only the passes that succeeded: `Layout.captions`) and the prompt templates.
+Numbers are in the formats of docs/conventions.md (`text.formats`). A text that needs a caption the
 view does not have is None, and its task names the missing pass: nothing is invented.
 
 | task                   | image input  | prompt                                   | answer                  |

@@ -21,8 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from puffin4m.engine.atomic import atomic_path
-from puffin4m.text.passes import Request, Verdict
-from puffin4m.vlm.requests import CHAT_PATH
+from puffin4m.vlm.requests import CHAT_PATH, Request, Verdict
 
 KEY_CHARS = 24
 

@@ -27,14 +27,14 @@ from dataclasses import dataclass
 
 import aiohttp
 
-from puffin4m.text.passes import Request, Verdict
-from puffin4m.vlm.requests import endpoint_url
+from puffin4m.engine.errors import UserError
+from puffin4m.vlm.requests import Request, Verdict, endpoint_url
 
 FATAL_STATUS = {401, 403, 404}
 REFUSED_STATUS = {400, 413, 422}  # the request itself is wrong: settled, never retried
 
 
-class EndpointError(RuntimeError):
+class EndpointError(UserError, RuntimeError):
     """The endpoint rejects every request (authentication, URL or model name)."""
 
 

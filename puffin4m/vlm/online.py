@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import asyncio
 
-from puffin4m.text.passes import Request, Result, result_of
 from puffin4m.vlm.cache import ResponseCache, settled_record
 from puffin4m.vlm.client import ChatClient
+from puffin4m.vlm.requests import Request, Result, result_of
 
 
 class Answerer:

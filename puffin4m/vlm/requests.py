@@ -11,6 +11,8 @@ import base64
 import hashlib
 import json
 import mimetypes
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 CHAT_PATH = "/v1/chat/completions"
@@ -84,3 +86,88 @@ def endpoint_url(endpoint: str) -> str:
     if endpoint.endswith("/v1"):
         return endpoint + "/chat/completions"
     return endpoint + CHAT_PATH
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """A response judged: `text` when accepted, else `reason`; `raw` is the answer as given."""
+
+    text: str | None
+    reason: str | None
+    raw: str | None = None
+    finish_reason: str | None = None
+    model: str | None = None
+
+
+@dataclass(frozen=True)
+class Request:
+    """One pass's request for one view: the body as sent (canonical JSON), its key, and the
+    check its answers must pass."""
+
+    view_id: str
+    pass_name: str
+    model: str
+    data: bytes
+    key: str
+    template_hash: str
+    check: Callable[[dict], Verdict]
+
+    @property
+    def body(self) -> dict:
+        return json.loads(self.data)
+
+
+@dataclass(frozen=True)
+class Result:
+    """Where one view's request ended: its cache record, or its status and the reason there is
+    no record (`failed`: errors up to the attempt cap; `pending`: not answered yet)."""
+
+    view_id: str
+    pass_name: str
+    key: str
+    template_hash: str
+    record: dict | None
+    reason: str | None
+    cached: bool  # no request was sent for this view in this run
+    status_without_record: str = "failed"
+    attempts_without_record: int = 0
+
+    @property
+    def status(self) -> str:
+        return self.record["status"] if self.record else self.status_without_record
+
+    @property
+    def attempts(self) -> int:
+        return self.record["attempts"] if self.record else self.attempts_without_record
+
+
+@dataclass(frozen=True)
+class Skipped:
+    """A view whose request could not be built: its crop is unreadable (failed) or its input
+    text is missing (failed or pending, as that input is)."""
+
+    view_id: str
+    pass_name: str
+    status: str
+    reason: str
+
+
+def result_of(
+    request: Request,
+    record: dict | None,
+    reason: str | None = None,
+    cached: bool = True,
+    status: str = "failed",
+    attempts: int = 0,
+) -> Result:
+    return Result(
+        request.view_id,
+        request.pass_name,
+        request.key,
+        request.template_hash,
+        record,
+        reason,
+        cached,
+        status,
+        attempts,
+    )

@@ -1,0 +1,67 @@
+"""What every dataset writer takes: the training samples of one OUT, by task set.
+
+A task set says what a sample of it is (its key column, its image members, its json
+document); `Dataset` holds the rows of each task set (training panoramas only, in key order),
+the ingest rows they come from, and the output folder to read crops and captions from. The
+shards stage builds it; a writer (`puffin4m.outputs.WRITERS`) turns it into one format.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+from puffin4m.engine.config import ShardsConfig
+from puffin4m.engine.executor import Executor
+from puffin4m.engine.layout import Layout
+from puffin4m.outputs import samples
+
+
+@dataclass(frozen=True)
+class TaskSet:
+    """A task set's samples: the key column, the image members (member name, file column) and
+    the json document of a row. The main image is `jpg`; its camera is the row's roll, pitch,
+    yaw, vfov, width and height."""
+
+    name: str
+    key: str
+    images: tuple[tuple[str, str], ...]
+    document: Callable[[dict, dict, dict | None], dict]
+
+
+TASK_SETS = (
+    TaskSet("single", "view_id", (("jpg", "file"),), samples.single_view),
+    TaskSet(
+        "cross_view", "pair_id", (("init.jpg", "init_file"), ("jpg", "file")), samples.cross_view
+    ),
+    TaskSet(
+        "photography", "group_id", (("jpg", "file"), ("best.jpg", "best_file")), samples.photography
+    ),
+)
+TASKS = {task.name: task for task in TASK_SETS}
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """The samples of every task set of one OUT, as the writers take them."""
+
+    layout: Layout
+    rows: Mapping[str, list[dict]]  # task name -> rows in key order
+    panoramas: Mapping[str, dict]  # ingest rows by pano_id
+    seed: int
+
+    def image(self, row: dict, column: str) -> Path:
+        """The crop a row's file column names."""
+        return self.layout.render_dir / row[column]
+
+
+class DatasetWriter(Protocol):
+    """Writes a dataset in one format into DEST; returns a summary of what it wrote."""
+
+    name: str
+
+    def write(
+        self, dataset: Dataset, dest: Path, settings: ShardsConfig, executor: Executor
+    ) -> dict: ...

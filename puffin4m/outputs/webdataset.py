@@ -1,0 +1,331 @@
+"""WebDataset tar shards: one set of shards per task set, with indexes, statistics and a card.
+
+Layout of the shards folder:
+  single-000000.tar ...            samples shuffled across panoramas by a seeded permutation,
+                                   members of a sample adjacent, keys without dots
+  single-000000.index.parquet ...  per shard: key, byte offset and size in the tar, camera
+  single.wids.json                 the dataset index (wids form): shards with sample counts
+  single.plan.json                 what the shards were cut from (a changed plan rewrites them)
+  stats.json, README.md            statistics and the dataset card
+
+Shard boundaries are planned up front from file sizes (count and byte targets), so every shard
+is an independent work item, written aside and renamed: a killed run resumes where it stopped
+and the bytes are the same for any executor.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import io
+import json
+import math
+from collections import Counter
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from puffin4m.engine import tables
+from puffin4m.engine.atomic import remove_temporaries, write_bytes
+from puffin4m.engine.config import ShardsConfig
+from puffin4m.engine.executor import Executor
+from puffin4m.engine.layout import Layout
+from puffin4m.geometry.perspective_fields import camera_map
+from puffin4m.geometry.sampling import seeded_rng
+from puffin4m.outputs.dataset import TASK_SETS, TASKS, Dataset, TaskSet
+from puffin4m.outputs.tar import shard_name, shard_paths, tar_member_bytes, wids_index, write_shard
+
+_JSON_ESTIMATE = 2048  # bytes planned for a sample's json member (they are about 1-1.5 KB)
+
+
+@dataclass(frozen=True)
+class ShardSpec:
+    task: str  # name of its TaskSet
+    index: int
+    rows: tuple  # label rows (dicts), in shard order
+
+
+def _encoded(document: dict) -> bytes:
+    return json.dumps(document, sort_keys=True, ensure_ascii=False).encode()
+
+
+def _npy_bytes(array: np.ndarray) -> bytes:
+    buffer = io.BytesIO()
+    np.save(buffer, array)
+    return buffer.getvalue()
+
+
+def _map_bytes(height: int, width: int, dtype: str) -> int:
+    return len(_npy_bytes(np.zeros((3, height, width), dtype)))
+
+
+def sample_members(
+    task: TaskSet,
+    row: dict,
+    render_folder: Path,
+    panorama: dict,
+    captions: dict | None,
+    with_maps: bool,
+    map_dtype: str,
+) -> dict[str, bytes]:
+    """The members of one sample: its images, its json, optionally the main view's map."""
+    members = {
+        "__key__": row[task.key],
+        **{name: (render_folder / row[column]).read_bytes() for name, column in task.images},
+        "json": _encoded(task.document(row, panorama, captions)),
+    }
+    if with_maps:
+        members["camera.npy"] = _npy_bytes(
+            camera_map(
+                row["roll"],
+                row["pitch"],
+                row["vfov"],
+                row["width"],
+                row["height"],
+                dtype=np.dtype(map_dtype),
+            )
+        )
+    return members
+
+
+def write_one(
+    spec: ShardSpec,
+    folder: Path,
+    layout: Layout,
+    panoramas: Mapping[str, dict],
+    with_maps: bool,
+    map_dtype: str,
+) -> tuple[str, int, int]:
+    """Write one shard and its index into folder; returns (file name, samples, bytes)."""
+    task = TASKS[spec.task]
+    name = shard_name(spec.task, spec.index)
+    captions = layout.captions([row[task.key] for row in spec.rows])
+    members = (
+        sample_members(
+            task,
+            row,
+            layout.render_dir,
+            panoramas[row["pano_id"]],
+            captions.get(row[task.key]),
+            with_maps,
+            map_dtype,
+        )
+        for row in spec.rows
+    )
+    spans = write_shard(folder / name, members)
+    index_rows = [
+        {
+            **span,
+            "shard": name,
+            "pano_id": row["pano_id"],
+            "roll": row["roll"],
+            "pitch": row["pitch"],
+            "yaw": row["yaw"],
+            "vfov": row["vfov"],
+        }
+        for span, row in zip(spans, spec.rows)
+    ]
+    tables.write_table(
+        folder / name.replace(".tar", ".index.parquet"), index_rows, tables.SHARD_INDEX
+    )
+    return name, len(spans), (folder / name).stat().st_size
+
+
+def plan_shards(
+    rows: list[dict], task: str, seed: int, max_samples: int, max_bytes: int, sizes: list[int]
+) -> list[ShardSpec]:
+    """Shuffle rows (in key order) by a seeded permutation, then cut into shards by count and
+    estimated bytes."""
+    order = seeded_rng(seed, "shards", task).permutation(len(rows))
+    specs, current, current_bytes = [], [], 0
+    for position in order:
+        if current and (len(current) >= max_samples or current_bytes + sizes[position] > max_bytes):
+            specs.append(ShardSpec(task, len(specs), tuple(current)))
+            current, current_bytes = [], 0
+        current.append(rows[position])
+        current_bytes += sizes[position]
+    if current:
+        specs.append(ShardSpec(task, len(specs), tuple(current)))
+    return specs
+
+
+def _plan_digest(
+    task: TaskSet, specs: list[ShardSpec], with_maps: bool, map_dtype: str, layout: Layout
+) -> str:
+    """What the shards are made of: rows per shard, maps, and the captions' bytes."""
+    digest = hashlib.sha256(f"{with_maps}:{map_dtype}".encode())
+    if layout.captions_table.exists():
+        digest.update(layout.captions_table.read_bytes())
+    for spec in specs:
+        digest.update(f"|{spec.index}:".encode())
+        digest.update(",".join(row[task.key] for row in spec.rows).encode())
+    return digest.hexdigest()
+
+
+def write(dataset: Dataset, folder: Path, settings: ShardsConfig, executor: Executor) -> dict:
+    """Write the shards of every task set whose plan is not written yet into folder, with
+    their indexes, statistics and the dataset card."""
+    with_maps = settings.with_camera_maps
+    folder.mkdir(parents=True, exist_ok=True)
+    remove_temporaries(folder)
+    summary = {}
+    for task in TASK_SETS:
+        rows = dataset.rows[task.name]
+        map_size = (
+            tar_member_bytes(_map_bytes(rows[0]["height"], rows[0]["width"], settings.map_dtype))
+            if with_maps and rows
+            else 0
+        )
+        sizes = [
+            sum(
+                tar_member_bytes(dataset.image(row, column).stat().st_size)
+                for _, column in task.images
+            )
+            + tar_member_bytes(_JSON_ESTIMATE)
+            + map_size
+            for row in rows
+        ]
+        specs = plan_shards(
+            rows, task.name, dataset.seed, settings.max_samples, settings.max_bytes, sizes
+        )
+        digest = _plan_digest(task, specs, with_maps, settings.map_dtype, dataset.layout)
+        todo = _reset_if_replanned(folder, task.name, specs, digest)
+        work = functools.partial(
+            write_one,
+            folder=folder,
+            layout=dataset.layout,
+            panoramas=dataset.panoramas,
+            with_maps=with_maps,
+            map_dtype=settings.map_dtype,
+        )
+        for _ in executor.map(work, todo, desc=f"shards {task.name}", unit="shard"):
+            pass
+        shards = [
+            (p.name, len(spec.rows), p.stat().st_size)
+            for p, spec in zip(shard_paths(folder, task.name), specs)
+        ]
+        index = wids_index(f"puffin4m-{task.name}", shards)
+        write_bytes(
+            folder / f"{task.name}.wids.json", (json.dumps(index, indent=1) + "\n").encode()
+        )
+        summary[task.name] = {"samples": len(rows), "shards": len(specs)}
+    stats = statistics(dataset.rows[TASK_SETS[0].name], list(dataset.panoramas.values()), summary)
+    write_bytes(
+        folder / "stats.json", (json.dumps(stats, indent=1, sort_keys=True) + "\n").encode()
+    )
+    write_bytes(folder / "README.md", dataset_card(stats).encode())
+    return summary
+
+
+def _reset_if_replanned(
+    folder: Path, task: str, specs: list[ShardSpec], digest: str
+) -> list[ShardSpec]:
+    """Shards still to write; everything of the task is removed first if the plan changed."""
+    plan_file = folder / f"{task}.plan.json"
+    previous = json.loads(plan_file.read_text())["digest"] if plan_file.exists() else None
+    if previous != digest:
+        for path in shard_paths(folder, task) + sorted(folder.glob(f"{task}-*.index.parquet")):
+            path.unlink()
+        write_bytes(plan_file, json.dumps({"digest": digest, "shards": len(specs)}).encode())
+    done = {p.name for p in folder.glob(f"{task}-*.index.parquet")}
+    return [
+        s for s in specs if shard_name(task, s.index).replace(".tar", ".index.parquet") not in done
+    ]
+
+
+def _histogram(values_deg: np.ndarray, low: float, high: float, width: float) -> dict:
+    edges = np.arange(low, high + width, width)
+    counts, _ = np.histogram(values_deg, bins=edges)
+    return {"edges_deg": edges.tolist(), "counts": counts.tolist()}
+
+
+def statistics(rows: list[dict], panoramas: list[dict], summary: dict) -> dict:
+    """Counts, camera distributions, term cells, sources and licences of what was sharded."""
+    used = {row["pano_id"] for row in rows}
+    angles = {k: np.degrees([row[k] for row in rows]) for k in ("roll", "pitch", "vfov", "yaw")}
+    ranges = {"roll": (-90, 90, 5), "pitch": (-90, 90, 5), "vfov": (0, 180, 5), "yaw": (0, 360, 15)}
+    cells = Counter(f"{r['roll_term']} | {r['pitch_term']} | {r['vfov_term']}" for r in rows)
+    return {
+        "tasks": summary,
+        "panoramas": len(used),
+        "views": len(rows),
+        "histograms": {k: _histogram(angles[k], *ranges[k]) for k in angles},
+        "term_cells": dict(sorted(cells.items())),
+        "terms": {
+            p: dict(Counter(r[f"{p}_term"] for r in rows)) for p in ("roll", "pitch", "vfov")
+        },
+        "sources": dict(Counter(str(p["source"]) for p in panoramas if p["pano_id"] in used)),
+        "licenses": dict(Counter(str(p["license"]) for p in panoramas if p["pano_id"] in used)),
+        "upsampling_factor_median": float(np.median([r["upsampling_factor"] for r in rows]))
+        if rows
+        else math.nan,
+    }
+
+
+def dataset_card(stats: dict) -> str:
+    """README.md of the shards folder: what is in it, where it comes from, how to read it."""
+    tasks = "\n".join(
+        f"| {task} | {facts['samples']} | {facts['shards']} |"
+        for task, facts in stats["tasks"].items()
+    )
+    terms = "\n".join(
+        f"| {parameter} | {term} | {count} |"
+        for parameter, counts in stats["terms"].items()
+        for term, count in sorted(counts.items())
+    )
+    sources = "\n".join(f"| {source} | {count} |" for source, count in stats["sources"].items())
+    licenses = "\n".join(f"| {license} | {count} |" for license, count in stats["licenses"].items())
+    return f"""# puffin4m dataset
+
+Camera-centric samples rendered from {stats["panoramas"]} panoramas ({stats["views"]} views) by
+puffin4m, following the Puffin-4M recipe. Each sample has `jpg` (the crop), `json` (camera in
+radians and degrees, photographic terms, texts, captions when a model made them, panorama id,
+source, licence; layout in `schemas/sample.schema.json`) and optionally `camera.npy` (the
+Perspective Field: up_x, up_y, latitude divided by pi/2, channel first).
+
+| task | samples | shards |
+|---|---|---|
+{tasks}
+
+## Photographic terms
+
+| parameter | term | views |
+|---|---|---|
+{terms}
+
+Camera histograms (5-degree bins) are in `stats.json`; the median upsampling factor
+(panorama pixels per crop pixel at the centre) is {stats["upsampling_factor_median"]:.3f}.
+
+## Sources and licences (panoramas)
+
+| source | panoramas |
+|---|---|
+{sources}
+
+| licence | panoramas |
+|---|---|
+{licenses}
+
+## Reading
+
+```python
+import webdataset as wds
+dataset = wds.WebDataset("single-{{000000..000009}}.tar").decode("rgb")
+import wids
+dataset = wids.ShardListDataset("single.wids.json")
+from puffin4m.outputs.reader import camera_map_from_sample  # the camera map of any sample
+```
+"""
+
+
+class WebDatasetWriter:
+    """The shards stage's format: tar shards that webdataset, wids and Hugging Face read."""
+
+    name = "webdataset"
+
+    def write(
+        self, dataset: Dataset, dest: Path, settings: ShardsConfig, executor: Executor
+    ) -> dict:
+        return write(dataset, dest, settings, executor)
