@@ -10,7 +10,7 @@ WORKERS ?= 2
 PANOS ?=
 PANO_DIR := $(if $(PANOS),$(PANOS),$(OUT)/panoramas)
 
-.PHONY: install test shards bench schemas clean
+.PHONY: install test lint shards bench schemas clean
 
 # One stamp per set of extras: `make shards` needs no test or bench dependencies.
 $(VENV)/.installed-%: pyproject.toml
@@ -21,8 +21,14 @@ $(VENV)/.installed-%: pyproject.toml
 
 install: $(VENV)/.installed-test $(VENV)/.installed-bench
 
-test: $(VENV)/.installed-test
-	$(BIN)/pytest -q
+test: lint
+	$(BIN)/python -m pytest -q
+
+# ruff (lint and format) and mypy, as configured in pyproject.toml
+lint: $(VENV)/.installed-test
+	$(BIN)/ruff check puffin4m tests bench
+	$(BIN)/ruff format --check puffin4m tests bench
+	$(BIN)/mypy
 
 shards: $(VENV)/.installed-base
 ifeq ($(PANOS),)
