@@ -132,3 +132,76 @@ def test_terms_command(runner):
 def test_committed_schema_documents_match_the_code():
     for name, text in tables.schema_documents().items():
         assert (ROOT / "schemas" / name).read_text() == text, f"run `make schemas` ({name})"
+
+
+def _commands_with_config(group=None, prefix=()):
+    """Every command that takes --config, as its argument path."""
+    group = group or main
+    for name, command in sorted(group.commands.items()):
+        if hasattr(command, "commands"):
+            yield from _commands_with_config(command, (*prefix, name))
+        elif any("--config" in param.opts for param in command.params if hasattr(param, "opts")):
+            yield (*prefix, name)
+
+
+CONFIG_COMMANDS = list(_commands_with_config())
+DEST_COMMANDS = {("export",), ("bench", "build-und"), ("bench", "build-gen")}
+
+
+def test_every_config_option_is_the_one_validating_option():
+    assert len(CONFIG_COMMANDS) >= 10
+
+
+@pytest.mark.parametrize("command", CONFIG_COMMANDS, ids=" ".join)
+@pytest.mark.parametrize(
+    "text, message",
+    [("[render\nwidth = 1", "cannot read the config"), ("[render]\nwidth = -5\n", "[render]")],
+    ids=["bad TOML", "bad value"],
+)
+def test_a_bad_config_is_one_error_line_in_every_command(runner, tmp_path, command, text, message):
+    config = tmp_path / "bad.toml"
+    config.write_text(text)
+    (tmp_path / "out").mkdir()
+    arguments = [*command, "--config", str(config), "--out", str(tmp_path / "out")]
+    if command in DEST_COMMANDS:
+        arguments += ["--dest", str(tmp_path / "dest")]
+    result = runner.invoke(main, arguments)
+    lines = result.output.strip().splitlines()
+    assert result.exit_code == 2, result.output
+    assert len(lines) == 1 and lines[0].startswith("Error: ") and message in lines[0], lines
+    assert result.exception is None or isinstance(result.exception, SystemExit)
+
+
+def test_an_internal_error_keeps_its_traceback_and_a_user_error_does_not(
+    runner, tmp_path, monkeypatch
+):
+    """A ValueError from inside the code is a bug, not a usage error; a missing input is the
+    user's to fix and reads as one line."""
+    from puffin4m.stages import STAGES
+
+    (tmp_path / "out").mkdir()
+    missing = runner.invoke(main, ["split", "--out", str(tmp_path / "out")])
+    assert missing.exit_code == 2 and missing.output.startswith("Error: ")
+
+    def broken(ctx):
+        raise ValueError("an internal bug")
+
+    monkeypatch.setattr(STAGES["split"], "run", broken)
+    crashed = runner.invoke(main, ["split", "--out", str(tmp_path / "out")])
+    assert crashed.exit_code == 1 and isinstance(crashed.exception, ValueError)
+    assert "Error:" not in crashed.output
+
+
+def test_the_output_folder_is_out_or_the_first_argument(runner, tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    both = runner.invoke(main, ["status", str(out), "--out", str(tmp_path / "other")])
+    assert both.exit_code == 2 and "two output folders" in both.output
+    as_option = runner.invoke(main, ["status", "--out", str(out)])
+    as_argument = runner.invoke(main, ["status", str(out)])
+    assert as_option.exit_code == as_argument.exit_code == 0
+    assert as_option.output == as_argument.output and "ingest" in as_option.output
+    a_file = tmp_path / "file.txt"
+    a_file.write_text("x")
+    named_file = runner.invoke(main, ["shards", "--out", str(a_file)])
+    assert named_file.exit_code == 2 and "is a file, not a folder" in named_file.output

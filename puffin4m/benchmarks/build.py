@@ -168,7 +168,7 @@ def caption_document(camera: Camera, caption: tuple[str, str] | None) -> dict:
 def heldout_scenes(layout: Layout) -> dict[str, str]:
     """Held-out usable panoramas -> scene type ('' when the ingest table has no scene column)."""
     heldout = layout.heldout_ids()
-    table = tables.read_table(layout.panoramas_table).filter(pc.field("status") == "ok")
+    table = layout.ingest_table().filter(pc.field("status") == "ok")
     ids = table["pano_id"].to_pylist()
     scenes = (
         table[SCENE_COLUMN].to_pylist() if SCENE_COLUMN in table.schema.names else [""] * len(ids)

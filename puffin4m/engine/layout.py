@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.compute as pc
 
 from puffin4m.engine import tables
@@ -133,15 +134,24 @@ class Layout:
 
     # -- published results --------------------------------------------------------------
 
+    def ingest_table(self) -> pa.Table:
+        """The whole ingest table (every file, ok or failed, with its columns)."""
+        if not self.panoramas_table.is_file():
+            raise MissingInput(
+                f"no {self.panoramas_table}: run `puffin4m ingest --pano-dir DIR --out "
+                f"{self.root}` (or `puffin4m run`) first"
+            )
+        return tables.read_table(self.panoramas_table)
+
     def panoramas(self) -> list[PanoramaFile]:
         """The panoramas ingest accepted, in id order."""
-        table = tables.read_table(self.panoramas_table).filter(pc.field("status") == "ok")
+        table = self.ingest_table().filter(pc.field("status") == "ok")
         rows = sorted(zip(table["pano_id"].to_pylist(), table["path"].to_pylist()))
         return [PanoramaFile(pano_id, path) for pano_id, path in rows]
 
     def rejected_panoramas(self) -> list[tuple[PanoramaFile, str]]:
         """The panoramas ingest rejected, with the reason."""
-        table = tables.read_table(self.panoramas_table).filter(pc.field("status") != "ok")
+        table = self.ingest_table().filter(pc.field("status") != "ok")
         return [
             (PanoramaFile(r["pano_id"], r["path"]), r["reason"])
             for r in table.select(["pano_id", "path", "reason"]).to_pylist()

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 
-from puffin4m.engine import tables
 from puffin4m.engine.layout import Layout
 from puffin4m.engine.stage import Context, Stage
 from puffin4m.outputs import WRITERS
@@ -51,7 +50,7 @@ def training_rows(layout: Layout, task: TaskSet = TASK_SETS[0]) -> list[dict]:
 
 def dataset(ctx: Context) -> Dataset:
     """The training samples of OUT, for any writer."""
-    ingested = tables.read_table(ctx.layout.panoramas_table).to_pylist()
+    ingested = ctx.layout.ingest_table().to_pylist()
     return Dataset(
         ctx.layout,
         {task.name: training_rows(ctx.layout, task) for task in TASK_SETS},
