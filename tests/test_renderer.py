@@ -1,13 +1,16 @@
 """The renderer against the properties the dataset depends on: image and label agree, no seam,
 no aliasing, no blur, one pyramid per panorama."""
 
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
 
-from puffin4m.geometry.camera import Camera, equirect_directions
+from puffin4m.geometry.camera import Camera, direction_to_equirect, equirect_directions
 from puffin4m.geometry.perspective_fields import latitude_field
 from puffin4m.imaging import renderer
+from puffin4m.imaging.panorama_io import read_panorama
 from puffin4m.imaging.renderer import render_views
 
 DEG = np.pi / 180.0
@@ -121,3 +124,56 @@ def test_channels_and_dtypes_are_kept():
     rgba = np.dstack([checkerboard(512, 8), np.full((256, 512), 255, np.uint8)])
     (view,) = render_views(rgba, [Camera(0.0, 0.0, 0.0, 1.0, 32, 16)])
     assert view.shape == (16, 32, 4) and view.dtype == np.uint8 and np.all(view[..., 3] == 255)
+
+
+PHOTO = Path("/work/shared/panoramas/threejs_2294472375_hut_indoor.jpg")  # 4096 x 2048
+
+
+def psnr(view, reference):
+    return 10 * np.log10(255.0**2 / np.mean((view.astype(np.float64) - reference) ** 2))
+
+
+@pytest.mark.skipif(not PHOTO.is_file(), reason="shared panoramas absent")
+@pytest.mark.parametrize("minification", [1.75, 2.5, 3.25])
+def test_recipe_views_of_a_photo_are_closer_to_the_sensor_reference_than_area_resize(
+        minification):
+    """Against the 8x8 supersampled box, three recipe cameras (roll, pitch U[-45, 45] deg) at the
+    recipe's geometry (512-pixel crops of 4096 x 2048, here halved: 256 of 2048 x 1024), ours
+    beats GeoCalib's area resize; plain bilinear is compared in `make bench`."""
+    image = cv2.resize(read_panorama(PHOTO).rgb, (2048, 1024), interpolation=cv2.INTER_AREA)
+    height, size = image.shape[0], 256
+    vfov = 2 * np.arctan(minification * np.pi * size / (2 * height))
+    rng = np.random.default_rng(3)
+    cameras = [Camera(*(rng.uniform(-45, 45, 2) * DEG), rng.uniform(0, 2 * np.pi), vfov, size,
+                      size) for _ in range(3)]
+    target = int(round(np.pi * cameras[0].focal))  # area resize: 1 pixel per crop pixel
+    small = cv2.resize(image, (2 * target, target), interpolation=cv2.INTER_AREA)
+    ours = list(render_views(image.copy(), cameras))
+    area = [renderer.bilinear_equirect(small, *c.equirect_coordinates(2 * target, target))
+            for c in cameras]
+    reference = [renderer.supersampled_view(image, c) for c in cameras]
+    ours_db = np.mean([psnr(v, r) for v, r in zip(ours, reference)])
+    area_db = np.mean([psnr(v, r) for v, r in zip(area, reference)])
+    assert ours_db >= area_db + 1.0, (ours_db, area_db)
+
+
+def test_supersampled_view_averages_lookups_spread_over_each_pixel():
+    image = np.random.default_rng(4).uniform(0, 255, (256, 512, 3)).astype(np.float32)
+    camera = Camera(0.1, 0.2, 0.3, 50 * DEG, 24, 16)
+    steps = (np.arange(2) + 0.5) / 2 - 0.5
+    expected = np.mean([renderer.bilinear_equirect(image, *camera.equirect_coordinates(
+        512, 256, offset=(dx, dy))) for dx in steps for dy in steps], axis=0)
+    np.testing.assert_allclose(renderer.supersampled_view(image, camera, samples=2), expected,
+                               rtol=1e-5)
+    constant = np.full((256, 512, 3), 77, np.uint8)
+    np.testing.assert_allclose(renderer.supersampled_view(constant, camera), 77.0, rtol=1e-6)
+
+
+def test_sub_pixel_offset_moves_the_rays():
+    camera = Camera(0.2, -0.3, 5.0, 70 * DEG, 40, 30)
+    u, v = camera.equirect_coordinates(1000, 500, offset=(0.5, -0.25))
+    x, y = np.meshgrid(np.arange(40) + 0.5 - 20, np.arange(30) - 0.25 - 15)
+    d = np.stack([x / camera.focal, y / camera.focal, np.ones_like(x)], axis=-1) @ camera.rotation.T
+    expected_u, expected_v = direction_to_equirect(d, 1000, 500)
+    np.testing.assert_allclose(u, expected_u, atol=2e-3)
+    np.testing.assert_allclose(v, expected_v, atol=2e-3)

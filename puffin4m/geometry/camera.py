@@ -144,29 +144,39 @@ class Camera:
         """Unnormalised world-frame ray of every pixel, (h, w, 3)."""
         return pixel_rays(self.width, self.height, self.focal) @ self.rotation.T
 
-    def ray_norms_squared(self) -> np.ndarray:
-        """|(u, v, 1)|^2 of every pixel, (h, w) float32."""
-        u = (np.arange(self.width, dtype=np.float32) - self.width / 2.0) / np.float32(self.focal)
-        v = (np.arange(self.height, dtype=np.float32) - self.height / 2.0) / np.float32(self.focal)
+    def ray_norms_squared(self, offset: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+        """|(u, v, 1)|^2 of every pixel (moved by `offset`), (h, w) float32."""
+        centre_x, centre_y = np.float32(self.width / 2.0 - offset[0]), np.float32(self.height / 2.0 - offset[1])
+        u = (np.arange(self.width, dtype=np.float32) - centre_x) / np.float32(self.focal)
+        v = (np.arange(self.height, dtype=np.float32) - centre_y) / np.float32(self.focal)
         return u[None, :] ** 2 + v[:, None] ** 2 + np.float32(1.0)
 
     def equirect_coordinates(
-        self, pano_width: int, pano_height: int, align: np.ndarray | None = None
+        self,
+        pano_width: int,
+        pano_height: int,
+        align: np.ndarray | None = None,
+        offset: tuple[float, float] = (0.0, 0.0),
     ):
         """Panorama coordinates (u, v), each (h, w) float32, where every pixel's ray lands.
 
         With `align` (R_align, d_world = R_align @ d_pano) the captured panorama is addressed
         directly through d_pano = R_align^T @ R @ d_c, so an aligned crop is resampled once.
+        `offset` (dx, dy) moves every pixel to the sub-pixel position (x + dx, y + dy).
         """
         rotation = self.rotation if align is None else np.asarray(align).T @ self.rotation
         rot = (rotation / self.focal).astype(np.float32)  # columns scaled: R @ ((x - cx)/f, ...)
-        x = np.arange(self.width, dtype=np.float32)[None, :] - np.float32(self.width / 2.0)
-        y = np.arange(self.height, dtype=np.float32)[:, None] - np.float32(self.height / 2.0)
+        x = np.arange(self.width, dtype=np.float32)[None, :] - np.float32(
+            self.width / 2.0 - offset[0]
+        )
+        y = np.arange(self.height, dtype=np.float32)[:, None] - np.float32(
+            self.height / 2.0 - offset[1]
+        )
         dx, dy, dz = (
             rot[i, 0] * x + (rot[i, 1] * y + np.float32(rotation[i, 2])) for i in range(3)
         )
         lon = np.arctan2(dx, dz)
-        lat = np.arcsin(np.clip(-dy / np.sqrt(self.ray_norms_squared()), -1.0, 1.0))
+        lat = np.arcsin(np.clip(-dy / np.sqrt(self.ray_norms_squared(offset)), -1.0, 1.0))
         return lonlat_to_equirect(lon, lat, pano_width, pano_height)
 
     def upsampling_factor(self, pano_height: int) -> float:

@@ -10,12 +10,19 @@ number of views sample it:
   1/cos(lat) times wider than tall in the panorama. Each level's rows are therefore blurred
   horizontally (wrapping at the seam) by the extra width that makes its filter round on the sphere,
   sigma_h^2 = sigma_v^2 (1/cos^2 - 1). Near the poles whole rows average out, as they should.
-- Each output pixel's footprint on the sphere is the angle its pinhole pixel subtends,
-  1 / (f |d_c|) radians (tangential extent); it picks a continuous pyramid level per pixel, and
-  the two nearest levels are sampled bilinearly (wrapping at the seam, interpolating across the
-  poles) and blended.
+- Each output pixel's footprint on the sphere is the square root of the solid angle its pinhole
+  pixel subtends, 1 / (f |d_c|^1.5) radians (the geometric mean of its tangential extent
+  1 / (f |d_c|) and its radial extent 1 / (f |d_c|^2)); it picks a continuous pyramid level per
+  pixel, a little finer than the footprint (`sharpened_level`), and the two nearest levels are
+  sampled bilinearly (wrapping at the seam, interpolating across the poles) and blended.
 
-So the filter of every output pixel follows its footprint: no aliasing on fine texture, no extra
+A level's filter is a Gaussian of about 0.95 of its pixel (bilinear lookup included), wider
+than the box a sensor pixel integrates (0.29 of the footprint: the supersampled reference
+`supersampled_view`). Sampling finer levels trades that blur against aliasing; blends with level
+0, which is not prefiltered, leak aliasing sooner than blends of two Gaussian levels, so the
+offset is smaller while level 0 takes part. The offsets are the largest that keep 2- and 3-pixel
+checkerboards and 1-pixel stripes near a pole flat (pixel std < 8 of 255; plain bilinear: 99).
+So the filter of every output pixel follows its footprint: no aliasing on fine texture, little
 blur on coarse texture, no seam, no pole artefact.
 """
 
@@ -27,6 +34,9 @@ import numpy as np
 from puffin4m.geometry.camera import Camera, equirect_row_latitude
 
 PYRAMID_ALIGN = 64  # panorama widths are resampled once to a multiple of this (exact levels)
+# sharpened_level: the level offset is OFFSET_LOW below level 1, rising to OFFSET_HIGH at level 2
+OFFSET_LOW, OFFSET_HIGH = 0.15, 0.4
+REFERENCE_SAMPLES = 8  # supersampled_view: 8 x 8 lookups per pixel
 _BINOMIAL = np.array([1.0, 2.0, 1.0], np.float32) / 4.0
 _STEP_VARIANCE = 1.0 / 16.0 + 1.0 / 2.0  # 2x2 box + binomial, in units of the coarser level
 _BILINEAR_VARIANCE = 1.0 / 6.0  # mean variance of bilinear interpolation, in level px^2
@@ -257,10 +267,17 @@ def _max_levels(width: int, height: int) -> int:
 
 
 def footprint_level(camera: Camera, pano_height: int) -> np.ndarray:
-    """Continuous pyramid level per pixel, log2 of its angular footprint 1/(f |d_c|) measured
-    in panorama pixels (pi / H radians each)."""
+    """Continuous pyramid level per pixel: log2 of its angular footprint 1/(f |d_c|^1.5)
+    measured in panorama pixels (pi / H radians each), sharpened."""
     centre = np.float32(np.log2(pano_height / (np.pi * camera.focal)))
-    return centre - np.float32(0.5) * np.log2(camera.ray_norms_squared())
+    return sharpened_level(centre - np.float32(0.75) * np.log2(camera.ray_norms_squared()))
+
+
+def sharpened_level(footprint):
+    """The level sampled for a footprint level: OFFSET_LOW finer below level 1, OFFSET_HIGH finer
+    from level 2 on, linear in between (monotonic: the slope is 1 - 0.25)."""
+    ramp = np.clip(np.asarray(footprint, np.float32) - np.float32(1.0), 0.0, 1.0)
+    return footprint - np.float32(OFFSET_LOW) - np.float32(OFFSET_HIGH - OFFSET_LOW) * ramp
 
 
 def bilinear_equirect(
@@ -296,7 +313,7 @@ def bilinear_equirect(
 def levels_needed(cameras, pano_height: int) -> int:
     """Pyramid levels the views need: the footprint is largest at each view's centre."""
     centre = max(np.log2(pano_height / (np.pi * c.focal)) for c in cameras)
-    return max(int(np.floor(centre)) + 2, 2)
+    return max(int(np.floor(sharpened_level(centre))) + 2, 2)
 
 
 def render_view(pyramid: Pyramid, camera: Camera, align: np.ndarray | None = None) -> np.ndarray:
@@ -363,6 +380,24 @@ def render_views(image: np.ndarray, cameras, align: np.ndarray | None = None):
     pyramid = Pyramid(image, levels_needed(cameras, image.shape[0]))
     for camera in cameras:
         yield render_view(pyramid, camera, align)
+
+
+def supersampled_view(image: np.ndarray, camera: Camera, align: np.ndarray | None = None,
+                      offset: tuple[float, float] = (0.0, 0.0),
+                      samples: int = REFERENCE_SAMPLES) -> np.ndarray:
+    """What a sensor pixel integrates: each pixel the mean of samples x samples bilinear lookups
+    at full resolution spread evenly over its area, (h, w, C) float32. Slow (samples^2 lookups per
+    pixel): the reference the renderer is measured against. `offset` moves the pixel grid."""
+    height, width = image.shape[:2]
+    image = image.astype(np.float32, copy=False)  # exact lookups (OpenCV rounds 8-bit ones)
+    total = np.zeros((camera.height, camera.width, image.shape[2]), np.float32)
+    steps = (np.arange(samples) + 0.5) / samples - 0.5
+    for dy in steps:
+        for dx in steps:
+            u, v = camera.equirect_coordinates(width, height, align,
+                                               (offset[0] + dx, offset[1] + dy))
+            total += bilinear_equirect(image, u, v).astype(np.float32)
+    return total / np.float32(samples * samples)
 
 
 def _blend(below: np.ndarray, above: np.ndarray, frac: np.ndarray) -> np.ndarray:
