@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import os
 import pickle
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -13,13 +14,17 @@ import pytest
 from puffin4m.imaging.panorama_io import (
     PanoramaError,
     PanoramaLimits,
+    TONE_CURVES,
     ToneMap,
+    _CURVES,
     encode_jpeg,
     encode_png,
     file_sha256,
     find_panoramas,
     mask_path_for,
     probe,
+    exposure_scale,
+    exposure_statistics,
     read_panorama,
     tonemap_to_srgb8,
     write_image,
@@ -156,25 +161,119 @@ def test_tonemap_is_monotonic_and_maps_peak_to_white():
     assert len(np.unique(out)) > 200  # the whole 8-bit range is used, not a few levels
 
 
-def test_tonemap_auto_exposure_ignores_input_scale(tmp_path):
+def test_key_exposure_ignores_input_scale(tmp_path):
+    """Reinhard's automatic exposure: the same picture at any input scale."""
     linear = radiance()
-    for name, scale in [("dim.exr", 1.0), ("bright.exr", 100.0)]:
-        write_image(tmp_path / name, linear * np.float32(scale))
-    dim = read_panorama(tmp_path / "dim.exr").rgb
-    bright = read_panorama(tmp_path / "bright.exr").rgb
+    tonemap = ToneMap(curve="reinhard", exposure="key")
+    dim = tonemap_to_srgb8(linear, tonemap)
+    bright = tonemap_to_srgb8(linear * np.float32(100.0), tonemap)
     diff = np.abs(dim.astype(int) - bright)
     assert diff.max() <= 1 and (diff == 0).mean() > 0.99  # only the log delta and rounding differ
 
 
-def test_tonemap_key_and_white():
-    linear = radiance()
-    base = tonemap_to_srgb8(linear).astype(int)
-    assert (tonemap_to_srgb8(linear, ToneMap(key=0.36)).astype(int) >= base).all()
-    clipped = tonemap_to_srgb8(linear, ToneMap(white=1.0))
-    assert (clipped == 255).sum() > (base == 255).sum()
+def sphere_mean_and_std(rgb8):
+    """Mean and standard deviation of the 8-bit luma over the sphere (rows weighted by cos lat)."""
+    luma = rgb8.astype(np.float64) @ np.array([0.2126, 0.7152, 0.0722])
+    weights = np.cos((0.5 - (np.arange(luma.shape[0]) + 0.5) / luma.shape[0]) * np.pi)[:, None]
+    weights = np.broadcast_to(weights, luma.shape)
+    mean = np.average(luma, weights=weights)
+    return mean, np.sqrt(np.average((luma - mean) ** 2, weights=weights))
 
 
-@pytest.mark.parametrize("tonemap", [{"key": 0.0}, {"key": -1.0}, {"white": 0.0}])
+def stored_exposure(linear):
+    """The linear values as stored, clipped and sRGB-encoded: what the file shows at exposure 1."""
+    return tonemap_to_srgb8(linear, ToneMap(curve="clip", exposure=1.0))
+
+
+def test_stored_exposure_keeps_values_below_the_knee_as_stored():
+    linear = radiance() * np.float32(0.01)  # 1e-4 .. 1: well exposed, nothing clips
+    out = tonemap_to_srgb8(linear).astype(int)
+    below = (linear < 0.6).all(axis=2)
+    assert below.mean() > 0.5
+    np.testing.assert_array_equal(out[below], stored_exposure(linear)[below])
+    assert (out[~below] <= stored_exposure(linear)[~below]).all()  # the shoulder rolls off
+
+
+def test_a_night_stays_a_night():
+    """A dark scene with a few lights is shown at its stored exposure; Reinhard's key exposure
+    would lift it to the same mean grey as a day."""
+    rng = np.random.default_rng(0)
+    linear = rng.uniform(0.001, 0.05, (H, W, 3)).astype(np.float32)
+    linear[::16, ::16] = 40.0  # lamps
+    mean, _ = sphere_mean_and_std(tonemap_to_srgb8(linear))
+    stored, _ = sphere_mean_and_std(stored_exposure(linear))
+    lifted, _ = sphere_mean_and_std(tonemap_to_srgb8(linear, ToneMap(curve="reinhard",
+                                                                     exposure="key")))
+    assert abs(mean / stored - 1) < 0.02 and lifted > 1.5 * stored
+
+
+def test_an_over_exposed_scene_is_scaled_until_max_clipped_of_the_sphere_clips():
+    linear = radiance() * np.float32(0.5)  # 0.005 .. 50: most of it above 1
+    tonemap = ToneMap(curve="clip", max_clipped=0.2)
+    out = tonemap_to_srgb8(linear, tonemap)
+    weights = np.cos((0.5 - (np.arange(H) + 0.5) / H) * np.pi)[:, None] * np.ones((H, W))
+    clipped = np.average((out == 255).any(axis=2), weights=weights)
+    assert 0.2 * 0.9 < clipped <= 0.2 * 1.1
+
+
+def test_a_badly_under_exposed_scene_is_lifted_to_dark_stops_below_white():
+    linear = radiance() * np.float32(2.0**-20)
+    stats = exposure_statistics(linear, 0.1)
+    scale = exposure_scale(stats, ToneMap(dark_stops=6.0))
+    assert abs(np.log2(stats.quantile * scale) + 6.0) < 1e-6
+    well = radiance() * np.float32(0.01)
+    assert exposure_scale(exposure_statistics(well, 0.1), ToneMap()) == 1.0
+
+
+def test_knee_curve_is_continuous_with_slope_one_and_reaches_white_at_white():
+    x = np.array([[[0.6 - 1e-4] * 3, [0.6 + 1e-4] * 3, [4.0] * 3, [0.3] * 3]], np.float32)
+    y = _CURVES["knee"](x, white=4.0, knee=0.6)[0, :, 0]
+    assert abs((y[1] - y[0]) / 2e-4 - 1.0) < 1e-2
+    assert abs(y[2] - 1.0) < 1e-6 and y[3] == np.float32(0.3)
+
+
+@pytest.mark.parametrize("curve", TONE_CURVES)
+def test_every_curve_is_monotonic(curve):
+    ramp = np.geomspace(1e-4, 1e3, 4096, dtype=np.float32)
+    out = tonemap_to_srgb8(np.broadcast_to(ramp[None, :, None], (4, 4096, 3)),
+                           ToneMap(curve=curve))[0, :, 0]
+    assert np.all(np.diff(out.astype(int)) >= 0)
+
+
+HDRS = sorted((Path("/work/shared/panoramas")).glob("*.hdr"))
+
+
+@pytest.mark.skipif(not HDRS, reason="shared panoramas absent")
+def test_well_exposed_shared_hdrs_keep_their_key_and_contrast():
+    """Files with at most max_clipped of the sphere clipped at their stored exposure render
+    within 15% of its mean luma and with at least 0.85 of its contrast (luma std)."""
+    checked = 0
+    for path in HDRS:
+        linear = _decode_float(path)
+        stats = exposure_statistics(linear, ToneMap().max_clipped)
+        if stats.quantile > 1.0:
+            continue  # over-exposed as stored: the exposure rule rescales it
+        mean, std = sphere_mean_and_std(read_panorama(path).rgb)
+        stored_mean, stored_std = sphere_mean_and_std(stored_exposure(linear))
+        assert abs(mean / stored_mean - 1) <= 0.15 and std >= 0.85 * stored_std, path.name
+        checked += 1
+    assert checked >= 2
+
+
+def _decode_float(path):
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(str(path))
+    try:
+        return inp.read_image(0, 0, 0, 3, "float")
+    finally:
+        inp.close()
+
+
+@pytest.mark.parametrize("tonemap", [{"key": 0.0}, {"key": -1.0}, {"white": 0.0},
+                                     {"curve": "filmic"}, {"exposure": "auto"}, {"knee": 1.0},
+                                     {"max_clipped": 0.0}, {"dark_stops": 0.0},
+                                     {"exposure": 0.0}])
 def test_tonemap_rejects_bad_parameters(tonemap):
     with pytest.raises(ValueError, match="ToneMap"):
         ToneMap(**tonemap)

@@ -27,23 +27,62 @@ class PanoramaLimits:
     aspect_slack: int = 1  # equirectangular: |W - 2H| <= slack pixels
 
 
+TONE_CURVE_NAMES = ("knee", "reinhard", "aces", "clip")  # imaging.panorama_io.TONE_CURVES
+EXPOSURES = ("stored", "key")
+
+
 @dataclass(frozen=True)
 class ToneMap:
-    """Reinhard et al. 2002 global operator for float (linear) inputs, with automatic exposure.
+    """How float (linear) inputs become sRGB: an exposure (a scale), a tone curve, the sRGB OETF.
 
-    With the luminance L = 0.2126 R + 0.7152 G + 0.0722 B (Rec. 709):
-    L_avg = exp(mean(log(1e-6 + L))) (log-average, eq. 1), L_s = key * L / L_avg (eq. 2),
-    L_d = L_s (1 + L_s / white^2) / (1 + L_s) (eq. 4), and each pixel's RGB is scaled by L_d / L.
-    The result is clipped to [0, 1], encoded with the sRGB OETF and rounded to uint8. Because of
-    L_avg, multiplying the input by a constant leaves the output unchanged (up to the 1e-6).
+    Exposure:
+    - "stored": the file's own exposure, which keeps the scene's key (a night stays a night),
+      unless it is badly exposed. With q the brightest channel's quantile at 1 - max_clipped
+      over the sphere (rows weighted by cos latitude): q > 1 (over-exposed: more than
+      max_clipped of the sphere clips) gives the scale 1 / q, which leaves exactly max_clipped
+      above 1; q < 2^-dark_stops (under-exposed: all but max_clipped of the sphere lies more than
+      dark_stops stops below white) gives 2^-dark_stops / q; otherwise the scale is 1.
+    - "key": Reinhard et al. 2002's automatic exposure, key / log-average luminance (eq. 1-2,
+      with delta 1e-6): every scene lands on the same mean grey, whatever its input scale.
+    - a number: that scale (1.0: the stored exposure, never changed).
+    Tone curve on the exposed values x, where white is the exposed value mapped to pure white
+    (None: the exposed peak luminance), and L = 0.2126 R + 0.7152 G + 0.0722 B (Rec. 709):
+    - "knee": per channel, x below `knee` kept as it is and above it an extended-Reinhard
+      shoulder, y = k + (1 - k) t (1 + t / t_w^2) / (1 + t) with t = (x - k) / (1 - k) and t_w
+      the same of white (slope 1 at the knee): the stored look, highlights rolled off.
+    - "reinhard": the extended operator (eq. 4) on luminance, L_d = L (1 + L / white^2) / (1 + L),
+      each pixel's RGB scaled by L_d / L.
+    - "aces": per channel, Narkowicz's 2015 fit of the ACES filmic curve,
+      x (2.51 x + 0.03) / (x (2.43 x + 0.59) + 0.14).
+    - "clip": none.
+    The result is clipped to [0, 1], encoded with the sRGB OETF and rounded to uint8.
     """
 
-    key: float = 0.18  # middle grey: where the log-average luminance lands
-    white: float | None = None  # smallest L_s mapped to pure white; None = max of L_s
+    curve: str = "knee"
+    exposure: str | float = "stored"
+    white: float | None = None
+    knee: float = 0.6  # "knee": values below it are kept
+    max_clipped: float = 0.1  # "stored": the share of the sphere allowed above 1
+    dark_stops: float = 6.0  # "stored": how far below white all but max_clipped may lie
+    key: float = 0.18  # "key": where the log-average luminance lands
 
     def __post_init__(self) -> None:
-        if not self.key > 0 or (self.white is not None and not self.white > 0):
-            raise ValueError(f"ToneMap needs key > 0 and white > 0 or None, got {self}")
+        problems = [
+            self.curve not in TONE_CURVE_NAMES and f"curve must be one of {TONE_CURVE_NAMES}",
+            not (
+                self.exposure in EXPOSURES
+                or (not isinstance(self.exposure, (str, bool)) and self.exposure > 0)
+            )
+            and f"exposure must be one of {EXPOSURES} or a number > 0",
+            not (self.white is None or self.white > 0) and "white must be > 0 or None",
+            not 0 < self.knee < 1 and "knee must be in (0, 1)",
+            not 0 < self.max_clipped < 1 and "max_clipped must be in (0, 1)",
+            not self.dark_stops > 0 and "dark_stops must be > 0",
+            not self.key > 0 and "key must be > 0",
+        ]
+        problems = [p for p in problems if p]
+        if problems:
+            raise ValueError(f"ToneMap: {'; '.join(problems)}, got {self}")
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,8 @@ sees numpy arrays:
 
 - Panoramas are read with OpenImageIO, so any format it reads works (8/16-bit and float).
   `read_panorama` returns (H, W, 3) uint8 sRGB plus an optional validity mask: 8-bit data as
-  stored, 16-bit data rounded as x / 257, float (linear) data tone-mapped by `tonemap_to_srgb8`.
+  stored, 16-bit data rounded as x / 257, float (linear) data tone-mapped by `tonemap_to_srgb8`
+  (by default at the file's own exposure, highlights rolled off: see `ToneMap`).
 - Header checks (`probe`) reject bad files before any pixel is decoded: missing, empty, not an
   image, not 2:1, too small, too many pixels (a decompression-bomb guard), odd channel layouts.
 - Decode errors are never ignored: OIIO's JPEG reader returns a grey-filled image for a truncated
@@ -18,6 +19,7 @@ sees numpy arrays:
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import os
@@ -32,6 +34,7 @@ import OpenImageIO as oiio
 
 from puffin4m.engine.atomic import atomic_path
 from puffin4m.engine.config import PanoramaLimits, ToneMap
+from puffin4m.geometry.camera import equirect_row_latitude
 
 # Extensions `find_panoramas` picks up (lower case). Formats this OIIO build lacks (e.g. HEIC)
 # are still listed so they fail with a recorded reason instead of being skipped silently.
@@ -77,6 +80,8 @@ _QUALITY_FORMATS = ("jpeg", "webp")  # OIIO formats whose "Compression" takes "<
 _LUMA = np.array([0.2126, 0.7152, 0.0722], np.float32)  # Rec. 709 / sRGB primaries
 _LOG_EPS = 1e-6  # Reinhard's delta: keeps log() finite on black pixels
 _BLOCK_PIXELS = 1 << 20  # tone-map in row blocks so float temporaries stay around 12 MB
+_HISTOGRAM_LOW, _HISTOGRAM_STEPS = 2.0**-40, 32  # exposure histogram: from 2^-40, 1/32 stop
+_HISTOGRAM_BINS = 64 * _HISTOGRAM_STEPS  # up to 2^24; values beyond land in the last bin
 
 
 class PanoramaError(Exception):
@@ -260,37 +265,99 @@ def _read_mask(path: Path, info: PanoramaInfo) -> np.ndarray | None:
 
 
 def tonemap_to_srgb8(linear_rgb: np.ndarray, tonemap: ToneMap = ToneMap()) -> np.ndarray:
-    """(H, W, 3) linear float RGB -> uint8 sRGB with the ToneMap operator (see its docstring).
+    """(H, W, 3) linear float RGB -> uint8 sRGB with the ToneMap (see its docstring).
 
     NaN, infinite and negative values count as black. Works in row blocks (two passes: the
-    log-average and peak, then the mapping), so memory beyond the output stays small.
+    exposure statistics, then the mapping), so memory beyond the output stays small.
     """
     if linear_rgb.ndim != 3 or linear_rgb.shape[2] != 3 or linear_rgb.dtype.kind != "f":
         raise ValueError(f"expected (H, W, 3) float RGB, got {linear_rgb.shape} {linear_rgb.dtype}")
     height, width = linear_rgb.shape[:2]
-    log_average, peak = _log_average_and_peak(linear_rgb)
-    scale = tonemap.key / log_average
-    white = peak * scale if tonemap.white is None else tonemap.white
-    inv_white2 = 1.0 / white**2 if white > 0 else 0.0
+    stats = exposure_statistics(linear_rgb, tonemap.max_clipped)
+    scale = exposure_scale(stats, tonemap)
+    white = stats.peak * scale if tonemap.white is None else tonemap.white
+    curve = functools.partial(_CURVES[tonemap.curve], white=white, knee=tonemap.knee)
     out = np.empty((height, width, 3), np.uint8)
     for rows in _row_blocks(height, width):
         rgb = _light(linear_rgb[rows])
-        lum = rgb @ _LUMA
-        scaled = lum * scale
-        display = scaled * (1 + scaled * inv_white2) / (1 + scaled)
-        ratio = np.divide(display, lum, out=np.zeros_like(lum), where=lum > 0)
-        out[rows] = _srgb8(rgb * ratio[..., None])
+        rgb *= np.float32(scale)
+        out[rows] = _srgb8(curve(rgb))
     return out
 
 
-def _log_average_and_peak(linear_rgb: np.ndarray) -> tuple[float, float]:
-    """Reinhard's log-average luminance (eq. 1) and the maximum luminance of an image."""
+@dataclass(frozen=True)
+class ExposureStatistics:
+    """What the exposure rules read from a linear image (see ToneMap)."""
+
+    log_average: float  # Reinhard's log-average luminance (eq. 1), over pixels
+    peak: float  # the maximum luminance
+    quantile: float  # the brightest channel's quantile at 1 - max_clipped, over the sphere
+
+
+def exposure_statistics(linear_rgb: np.ndarray, max_clipped: float) -> ExposureStatistics:
+    """One pass over an equirectangular linear image in row blocks. The quantile comes from a
+    cos-latitude-weighted histogram of log2 values in 1/32-stop bins (within 2.2%)."""
+    height, width = linear_rgb.shape[:2]
+    weights = np.cos(equirect_row_latitude(np.arange(height), height))
+    counts = np.zeros(_HISTOGRAM_BINS + 1)
     log_sum, peak = 0.0, 0.0
-    for rows in _row_blocks(*linear_rgb.shape[:2]):
-        lum = _light(linear_rgb[rows]) @ _LUMA
+    for rows in _row_blocks(height, width):
+        rgb = _light(linear_rgb[rows])
+        lum = rgb @ _LUMA
         log_sum += float(np.log(lum + _LOG_EPS).sum(dtype=np.float64))
         peak = max(peak, float(lum.max()))
-    return math.exp(log_sum / (linear_rgb.shape[0] * linear_rgb.shape[1])), peak
+        brightest = rgb.max(axis=2)
+        bins = np.floor(
+            (np.log2(np.maximum(brightest, _HISTOGRAM_LOW)) - np.log2(_HISTOGRAM_LOW))
+            * _HISTOGRAM_STEPS
+        ).astype(np.int64)
+        row_weights = np.broadcast_to(weights[rows, None], brightest.shape)
+        counts += np.bincount(
+            np.clip(bins, 0, _HISTOGRAM_BINS).ravel(), row_weights.ravel(), _HISTOGRAM_BINS + 1
+        )
+    cumulative = np.cumsum(counts) / counts.sum()
+    upper = int(np.searchsorted(cumulative, 1.0 - max_clipped)) + 1  # the bin's upper edge
+    quantile = _HISTOGRAM_LOW * 2.0 ** (upper / _HISTOGRAM_STEPS)
+    return ExposureStatistics(math.exp(log_sum / (height * width)), peak, float(quantile))
+
+
+def exposure_scale(stats: ExposureStatistics, tonemap: ToneMap) -> float:
+    """The scale applied to the linear values before the tone curve (see ToneMap)."""
+    if not isinstance(tonemap.exposure, str):
+        return float(tonemap.exposure)
+    if tonemap.exposure == "key":
+        return tonemap.key / stats.log_average
+    dark = 2.0**-tonemap.dark_stops
+    if stats.quantile > 1.0:
+        return 1.0 / stats.quantile
+    return dark / stats.quantile if stats.quantile < dark else 1.0
+
+
+def _knee(rgb: np.ndarray, white: float, knee: float) -> np.ndarray:
+    k = np.float32(knee)
+    t = np.maximum(rgb - k, 0.0) / (1 - k)
+    t_white = (max(white, 1.0) - knee) / (1.0 - knee)
+    shoulder = k + (1 - k) * t * (1 + t * np.float32(1.0 / t_white**2)) / (1 + t)
+    return np.where(rgb <= k, rgb, shoulder)
+
+
+def _reinhard(rgb: np.ndarray, white: float, knee: float) -> np.ndarray:
+    lum = rgb @ _LUMA
+    inv_white2 = np.float32(1.0 / white**2 if white > 0 else 0.0)
+    display = lum * (1 + lum * inv_white2) / (1 + lum)
+    return rgb * np.divide(display, lum, out=np.zeros_like(lum), where=lum > 0)[..., None]
+
+
+def _aces(rgb: np.ndarray, white: float, knee: float) -> np.ndarray:
+    return rgb * (2.51 * rgb + 0.03) / (rgb * (2.43 * rgb + 0.59) + 0.14)
+
+
+_CURVES = {
+    "knee": _knee,
+    "reinhard": _reinhard,
+    "aces": _aces,
+    "clip": lambda rgb, white, knee: rgb,
+}
 
 
 def _row_blocks(height: int, width: int) -> Iterator[slice]:
