@@ -57,8 +57,13 @@ def run(quick: bool) -> dict:
         crops += [dict(panorama=path.name, **c) for c in _scores(image, cameras)]
     bins = [_bin_summary(crops, low, high) for low, high in BINS]
     print(_table(bins, len(paths), per_bin))
-    return {"panoramas": [str(p) for p in paths], "crop_size": CROP_SIZE, "bins": bins,
-            "crops": crops, "pass": all(b["pass"] for b in bins)}
+    return {
+        "panoramas": [str(p) for p in paths],
+        "crop_size": CROP_SIZE,
+        "bins": bins,
+        "crops": crops,
+        "pass": all(b["pass"] for b in bins),
+    }
 
 
 def vfov_for_factor(factor: float, pano_height: int, size: int = CROP_SIZE) -> float:
@@ -72,8 +77,10 @@ def binned_cameras(pano_height: int, per_bin: int, rng: np.random.Generator) -> 
     ranges = RenderConfig().ranges
     cameras = []
     for low, high in BINS:
-        vfov = (max(ranges["vfov"][0], vfov_for_factor(low, pano_height)),
-                min(ranges["vfov"][1], vfov_for_factor(min(high, 1e6), pano_height)))
+        vfov = (
+            max(ranges["vfov"][0], vfov_for_factor(low, pano_height)),
+            min(ranges["vfov"][1], vfov_for_factor(min(high, 1e6), pano_height)),
+        )
         if vfov[0] >= vfov[1]:
             continue  # this panorama's resolution puts no recipe camera in the bin
         for _ in range(per_bin):
@@ -85,12 +92,19 @@ def binned_cameras(pano_height: int, per_bin: int, rng: np.random.Generator) -> 
 def py360convert_view(image: np.ndarray, camera: Camera) -> np.ndarray:
     """e2p with the field of view that gives its pixels our focal length: its grid spans
     [-tan(fov/2), tan(fov/2)] over w pixels, so tan(fov/2) = (w - 1) / (2 f)."""
-    fov = [2.0 * math.degrees(math.atan((n - 1) / (2.0 * camera.focal)))
-           for n in (camera.width, camera.height)]
-    return py360convert.e2p(image, fov_deg=tuple(fov),
-                            u_deg=(math.degrees(camera.yaw) + 180.0) % 360.0 - 180.0,
-                            v_deg=math.degrees(camera.pitch), out_hw=(camera.height, camera.width),
-                            in_rot_deg=math.degrees(camera.roll), mode="bilinear")
+    fov = [
+        2.0 * math.degrees(math.atan((n - 1) / (2.0 * camera.focal)))
+        for n in (camera.width, camera.height)
+    ]
+    return py360convert.e2p(
+        image,
+        fov_deg=tuple(fov),
+        u_deg=(math.degrees(camera.yaw) + 180.0) % 360.0 - 180.0,
+        v_deg=math.degrees(camera.pitch),
+        out_hw=(camera.height, camera.width),
+        in_rot_deg=math.degrees(camera.roll),
+        mode="bilinear",
+    )
 
 
 def _scores(image: np.ndarray, cameras: list[Camera]) -> list[dict]:
@@ -102,13 +116,22 @@ def _scores(image: np.ndarray, cameras: list[Camera]) -> list[dict]:
     for camera, our_view, area_view in zip(cameras, ours, area):
         reference = supersampled_view(linear, camera)
         shifted = supersampled_view(linear, camera, offset=(0.5, 0.5))
-        views = {"ours": (our_view, reference), "bilinear": (bilinear(image, camera), reference),
-                 "area": (area_view, reference),
-                 "py360convert": (py360convert_view(image, camera), shifted)}
-        rows.append({"factor": camera.upsampling_factor(image.shape[0]),
-                     "vfov_deg": math.degrees(camera.vfov),
-                     **{f"mse_{name}": float(np.mean((view.astype(np.float64) - ref) ** 2))
-                        for name, (view, ref) in views.items()}})
+        views = {
+            "ours": (our_view, reference),
+            "bilinear": (bilinear(image, camera), reference),
+            "area": (area_view, reference),
+            "py360convert": (py360convert_view(image, camera), shifted),
+        }
+        rows.append(
+            {
+                "factor": camera.upsampling_factor(image.shape[0]),
+                "vfov_deg": math.degrees(camera.vfov),
+                **{
+                    f"mse_{name}": float(np.mean((view.astype(np.float64) - ref) ** 2))
+                    for name, (view, ref) in views.items()
+                },
+            }
+        )
     return rows
 
 
@@ -121,10 +144,12 @@ def _bin_summary(crops: list[dict], low: float, high: float) -> dict:
     inside = [c for c in crops if low <= c["factor"] < high]
     summary = {"low": low, "high": high, "crops": len(inside)}
     for name in METHODS:
-        summary[f"psnr_{name}"] = (_psnr(float(np.mean([c[f"mse_{name}"] for c in inside])))
-                                   if inside else None)
-    summary["pass"] = not inside or summary["psnr_ours"] >= max(summary["psnr_bilinear"],
-                                                                summary["psnr_area"])
+        summary[f"psnr_{name}"] = (
+            _psnr(float(np.mean([c[f"mse_{name}"] for c in inside]))) if inside else None
+        )
+    summary["pass"] = not inside or summary["psnr_ours"] >= max(
+        summary["psnr_bilinear"], summary["psnr_area"]
+    )
     return summary
 
 
@@ -135,11 +160,19 @@ def _bin_label(low: float, high: float) -> str:
 
 
 def _table(bins: list[dict], panoramas: int, per_bin: int) -> str:
-    rows = [[_bin_label(b["low"], b["high"]), b["crops"],
-             *(f"{b[f'psnr_{name}']:.2f}" if b["crops"] else "-" for name in METHODS),
-             verdict(b["pass"])] for b in bins]
-    title = (f"render sharpness: PSNR (dB) against the 8x8 supersampled box reference, "
-             f"{CROP_SIZE}x{CROP_SIZE} crops of {panoramas} panoramas, {per_bin} cameras per bin "
-             f"and panorama (ours must be >= bilinear and area in every bin)")
+    rows = [
+        [
+            _bin_label(b["low"], b["high"]),
+            b["crops"],
+            *(f"{b[f'psnr_{name}']:.2f}" if b["crops"] else "-" for name in METHODS),
+            verdict(b["pass"]),
+        ]
+        for b in bins
+    ]
+    title = (
+        f"render sharpness: PSNR (dB) against the 8x8 supersampled box reference, "
+        f"{CROP_SIZE}x{CROP_SIZE} crops of {panoramas} panoramas, {per_bin} cameras per bin "
+        f"and panorama (ours must be >= bilinear and area in every bin)"
+    )
     headers = ["minification", "crops", *(f"{name}" for name in METHODS), ""]
     return table(headers, rows, title)

@@ -12,19 +12,18 @@ import numpy as np
 import pytest
 
 from puffin4m.imaging.panorama_io import (
+    TONE_CURVES,
     PanoramaError,
     PanoramaLimits,
-    TONE_CURVES,
     ToneMap,
-    _CURVES,
     encode_jpeg,
     encode_png,
+    exposure_scale,
+    exposure_statistics,
     file_sha256,
     find_panoramas,
     mask_path_for,
     probe,
-    exposure_scale,
-    exposure_statistics,
     read_panorama,
     tonemap_to_srgb8,
     write_image,
@@ -202,8 +201,9 @@ def test_a_night_stays_a_night():
     linear[::16, ::16] = 40.0  # lamps
     mean, _ = sphere_mean_and_std(tonemap_to_srgb8(linear))
     stored, _ = sphere_mean_and_std(stored_exposure(linear))
-    lifted, _ = sphere_mean_and_std(tonemap_to_srgb8(linear, ToneMap(curve="reinhard",
-                                                                     exposure="key")))
+    lifted, _ = sphere_mean_and_std(
+        tonemap_to_srgb8(linear, ToneMap(curve="reinhard", exposure="key"))
+    )
     assert abs(mean / stored - 1) < 0.02 and lifted > 1.5 * stored
 
 
@@ -227,7 +227,7 @@ def test_a_badly_under_exposed_scene_is_lifted_to_dark_stops_below_white():
 
 def test_knee_curve_is_continuous_with_slope_one_and_reaches_white_at_white():
     x = np.array([[[0.6 - 1e-4] * 3, [0.6 + 1e-4] * 3, [4.0] * 3, [0.3] * 3]], np.float32)
-    y = _CURVES["knee"](x, white=4.0, knee=0.6)[0, :, 0]
+    y = TONE_CURVES["knee"](x, white=4.0, knee=0.6)[0, :, 0]
     assert abs((y[1] - y[0]) / 2e-4 - 1.0) < 1e-2
     assert abs(y[2] - 1.0) < 1e-6 and y[3] == np.float32(0.3)
 
@@ -235,8 +235,9 @@ def test_knee_curve_is_continuous_with_slope_one_and_reaches_white_at_white():
 @pytest.mark.parametrize("curve", TONE_CURVES)
 def test_every_curve_is_monotonic(curve):
     ramp = np.geomspace(1e-4, 1e3, 4096, dtype=np.float32)
-    out = tonemap_to_srgb8(np.broadcast_to(ramp[None, :, None], (4, 4096, 3)),
-                           ToneMap(curve=curve))[0, :, 0]
+    out = tonemap_to_srgb8(
+        np.broadcast_to(ramp[None, :, None], (4, 4096, 3)), ToneMap(curve=curve)
+    )[0, :, 0]
     assert np.all(np.diff(out.astype(int)) >= 0)
 
 
@@ -270,10 +271,20 @@ def _decode_float(path):
         inp.close()
 
 
-@pytest.mark.parametrize("tonemap", [{"key": 0.0}, {"key": -1.0}, {"white": 0.0},
-                                     {"curve": "filmic"}, {"exposure": "auto"}, {"knee": 1.0},
-                                     {"max_clipped": 0.0}, {"dark_stops": 0.0},
-                                     {"exposure": 0.0}])
+@pytest.mark.parametrize(
+    "tonemap",
+    [
+        {"key": 0.0},
+        {"key": -1.0},
+        {"white": 0.0},
+        {"curve": "filmic"},
+        {"exposure": "auto"},
+        {"knee": 1.0},
+        {"max_clipped": 0.0},
+        {"dark_stops": 0.0},
+        {"exposure": 0.0},
+    ],
+)
 def test_tonemap_rejects_bad_parameters(tonemap):
     with pytest.raises(ValueError, match="ToneMap"):
         ToneMap(**tonemap)

@@ -135,8 +135,7 @@ def psnr(view, reference):
 
 @pytest.mark.skipif(not PHOTO.is_file(), reason="shared panoramas absent")
 @pytest.mark.parametrize("minification", [1.75, 2.5, 3.25])
-def test_recipe_views_of_a_photo_are_closer_to_the_sensor_reference_than_area_resize(
-        minification):
+def test_recipe_views_of_a_photo_are_closer_to_the_sensor_reference_than_area_resize(minification):
     """Against the 8x8 supersampled box, three recipe cameras (roll, pitch U[-45, 45] deg) at the
     recipe's geometry (512-pixel crops of 4096 x 2048, here halved: 256 of 2048 x 1024), ours
     beats GeoCalib's area resize; plain bilinear is compared in `make bench`."""
@@ -144,13 +143,17 @@ def test_recipe_views_of_a_photo_are_closer_to_the_sensor_reference_than_area_re
     height, size = image.shape[0], 256
     vfov = 2 * np.arctan(minification * np.pi * size / (2 * height))
     rng = np.random.default_rng(3)
-    cameras = [Camera(*(rng.uniform(-45, 45, 2) * DEG), rng.uniform(0, 2 * np.pi), vfov, size,
-                      size) for _ in range(3)]
+    cameras = [
+        Camera(*(rng.uniform(-45, 45, 2) * DEG), rng.uniform(0, 2 * np.pi), vfov, size, size)
+        for _ in range(3)
+    ]
     target = int(round(np.pi * cameras[0].focal))  # area resize: 1 pixel per crop pixel
     small = cv2.resize(image, (2 * target, target), interpolation=cv2.INTER_AREA)
     ours = list(render_views(image.copy(), cameras))
-    area = [renderer.bilinear_equirect(small, *c.equirect_coordinates(2 * target, target))
-            for c in cameras]
+    area = [
+        renderer.bilinear_equirect(small, *c.equirect_coordinates(2 * target, target))
+        for c in cameras
+    ]
     reference = [renderer.supersampled_view(image, c) for c in cameras]
     ours_db = np.mean([psnr(v, r) for v, r in zip(ours, reference)])
     area_db = np.mean([psnr(v, r) for v, r in zip(area, reference)])
@@ -161,10 +164,19 @@ def test_supersampled_view_averages_lookups_spread_over_each_pixel():
     image = np.random.default_rng(4).uniform(0, 255, (256, 512, 3)).astype(np.float32)
     camera = Camera(0.1, 0.2, 0.3, 50 * DEG, 24, 16)
     steps = (np.arange(2) + 0.5) / 2 - 0.5
-    expected = np.mean([renderer.bilinear_equirect(image, *camera.equirect_coordinates(
-        512, 256, offset=(dx, dy))) for dx in steps for dy in steps], axis=0)
-    np.testing.assert_allclose(renderer.supersampled_view(image, camera, samples=2), expected,
-                               rtol=1e-5)
+    expected = np.mean(
+        [
+            renderer.bilinear_equirect(
+                image, *camera.equirect_coordinates(512, 256, offset=(dx, dy))
+            )
+            for dx in steps
+            for dy in steps
+        ],
+        axis=0,
+    )
+    np.testing.assert_allclose(
+        renderer.supersampled_view(image, camera, samples=2), expected, rtol=1e-5
+    )
     constant = np.full((256, 512, 3), 77, np.uint8)
     np.testing.assert_allclose(renderer.supersampled_view(constant, camera), 77.0, rtol=1e-6)
 

@@ -146,7 +146,10 @@ class Camera:
 
     def ray_norms_squared(self, offset: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
         """|(u, v, 1)|^2 of every pixel (moved by `offset`), (h, w) float32."""
-        centre_x, centre_y = np.float32(self.width / 2.0 - offset[0]), np.float32(self.height / 2.0 - offset[1])
+        centre_x, centre_y = (
+            np.float32(self.width / 2.0 - offset[0]),
+            np.float32(self.height / 2.0 - offset[1]),
+        )
         u = (np.arange(self.width, dtype=np.float32) - centre_x) / np.float32(self.focal)
         v = (np.arange(self.height, dtype=np.float32) - centre_y) / np.float32(self.focal)
         return u[None, :] ** 2 + v[:, None] ** 2 + np.float32(1.0)

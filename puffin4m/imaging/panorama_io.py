@@ -84,6 +84,33 @@ _HISTOGRAM_LOW, _HISTOGRAM_STEPS = 2.0**-40, 32  # exposure histogram: from 2^-4
 _HISTOGRAM_BINS = 64 * _HISTOGRAM_STEPS  # up to 2^24; values beyond land in the last bin
 
 
+def _knee(rgb: np.ndarray, white: float, knee: float) -> np.ndarray:
+    k = np.float32(knee)
+    t = np.maximum(rgb - k, 0.0) / (1 - k)
+    t_white = (max(white, 1.0) - knee) / (1.0 - knee)
+    shoulder = k + (1 - k) * t * (1 + t * np.float32(1.0 / t_white**2)) / (1 + t)
+    return np.where(rgb <= k, rgb, shoulder)
+
+
+def _reinhard(rgb: np.ndarray, white: float, knee: float) -> np.ndarray:
+    lum = rgb @ _LUMA
+    inv_white2 = np.float32(1.0 / white**2 if white > 0 else 0.0)
+    display = lum * (1 + lum * inv_white2) / (1 + lum)
+    return rgb * np.divide(display, lum, out=np.zeros_like(lum), where=lum > 0)[..., None]
+
+
+def _aces(rgb: np.ndarray, white: float, knee: float) -> np.ndarray:
+    return rgb * (2.51 * rgb + 0.03) / (rgb * (2.43 * rgb + 0.59) + 0.14)
+
+
+TONE_CURVES = {  # curve name -> f(exposed rgb, white, knee)
+    "knee": _knee,
+    "reinhard": _reinhard,
+    "aces": _aces,
+    "clip": lambda rgb, white, knee: rgb,
+}
+
+
 class PanoramaError(Exception):
     """A file that cannot be used as a panorama; str() is "<path>: <reason>"."""
 
@@ -276,7 +303,7 @@ def tonemap_to_srgb8(linear_rgb: np.ndarray, tonemap: ToneMap = ToneMap()) -> np
     stats = exposure_statistics(linear_rgb, tonemap.max_clipped)
     scale = exposure_scale(stats, tonemap)
     white = stats.peak * scale if tonemap.white is None else tonemap.white
-    curve = functools.partial(_CURVES[tonemap.curve], white=white, knee=tonemap.knee)
+    curve = functools.partial(TONE_CURVES[tonemap.curve], white=white, knee=tonemap.knee)
     out = np.empty((height, width, 3), np.uint8)
     for rows in _row_blocks(height, width):
         rgb = _light(linear_rgb[rows])
@@ -331,33 +358,6 @@ def exposure_scale(stats: ExposureStatistics, tonemap: ToneMap) -> float:
     if stats.quantile > 1.0:
         return 1.0 / stats.quantile
     return dark / stats.quantile if stats.quantile < dark else 1.0
-
-
-def _knee(rgb: np.ndarray, white: float, knee: float) -> np.ndarray:
-    k = np.float32(knee)
-    t = np.maximum(rgb - k, 0.0) / (1 - k)
-    t_white = (max(white, 1.0) - knee) / (1.0 - knee)
-    shoulder = k + (1 - k) * t * (1 + t * np.float32(1.0 / t_white**2)) / (1 + t)
-    return np.where(rgb <= k, rgb, shoulder)
-
-
-def _reinhard(rgb: np.ndarray, white: float, knee: float) -> np.ndarray:
-    lum = rgb @ _LUMA
-    inv_white2 = np.float32(1.0 / white**2 if white > 0 else 0.0)
-    display = lum * (1 + lum * inv_white2) / (1 + lum)
-    return rgb * np.divide(display, lum, out=np.zeros_like(lum), where=lum > 0)[..., None]
-
-
-def _aces(rgb: np.ndarray, white: float, knee: float) -> np.ndarray:
-    return rgb * (2.51 * rgb + 0.03) / (rgb * (2.43 * rgb + 0.59) + 0.14)
-
-
-_CURVES = {
-    "knee": _knee,
-    "reinhard": _reinhard,
-    "aces": _aces,
-    "clip": lambda rgb, white, knee: rgb,
-}
 
 
 def _row_blocks(height: int, width: int) -> Iterator[slice]:

@@ -382,9 +382,13 @@ def render_views(image: np.ndarray, cameras, align: np.ndarray | None = None):
         yield render_view(pyramid, camera, align)
 
 
-def supersampled_view(image: np.ndarray, camera: Camera, align: np.ndarray | None = None,
-                      offset: tuple[float, float] = (0.0, 0.0),
-                      samples: int = REFERENCE_SAMPLES) -> np.ndarray:
+def supersampled_view(
+    image: np.ndarray,
+    camera: Camera,
+    align: np.ndarray | None = None,
+    offset: tuple[float, float] = (0.0, 0.0),
+    samples: int = REFERENCE_SAMPLES,
+) -> np.ndarray:
     """What a sensor pixel integrates: each pixel the mean of samples x samples bilinear lookups
     at full resolution spread evenly over its area, (h, w, C) float32. Slow (samples^2 lookups per
     pixel): the reference the renderer is measured against. `offset` moves the pixel grid."""
@@ -394,8 +398,9 @@ def supersampled_view(image: np.ndarray, camera: Camera, align: np.ndarray | Non
     steps = (np.arange(samples) + 0.5) / samples - 0.5
     for dy in steps:
         for dx in steps:
-            u, v = camera.equirect_coordinates(width, height, align,
-                                               (offset[0] + dx, offset[1] + dy))
+            u, v = camera.equirect_coordinates(
+                width, height, align, (offset[0] + dx, offset[1] + dy)
+            )
             total += bilinear_equirect(image, u, v).astype(np.float32)
     return total / np.float32(samples * samples)
 
