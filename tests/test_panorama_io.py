@@ -553,3 +553,46 @@ def test_written_images_carry_no_timestamp(tmp_path, ext):
     path = tmp_path / f"image{ext}"
     write_image(path, np.full((4, 8, 3), 0.5, np.float32))
     assert oiio.ImageInput.open(str(path)).spec().getattribute("DateTime") is None
+
+
+# --- data windows ---------------------------------------------------------------------------
+
+
+def write_exr_window(path, pixels, x, y, display=(W, H)):
+    """An OpenEXR file whose data window (the pixels) sits at (x, y) of the display window."""
+    import OpenImageIO as oiio
+
+    spec = oiio.ImageSpec(pixels.shape[1], pixels.shape[0], pixels.shape[2], "float")
+    spec.x, spec.y = x, y
+    spec.full_x, spec.full_y, spec.full_width, spec.full_height = 0, 0, *display
+    out = oiio.ImageOutput.create(str(path))
+    assert out.open(str(path), spec) and out.write_image(pixels) and out.close()
+
+
+def test_exr_data_window_is_placed_in_the_display_window_and_the_rest_is_missing(tmp_path):
+    pixels = radiance(64, 128)
+    path = tmp_path / "window.exr"
+    write_exr_window(path, pixels, -16, 32)  # also 16 columns left of the display window
+    info = probe(path)
+    assert (info.width, info.height, info.data_window) == (W, H, (-16, 32, 128, 64))
+    pano = read_panorama(path, tonemap=ToneMap(exposure=1.0))
+    assert_rgb8(pano)
+    expected = np.zeros((H, W), bool)
+    expected[32:96, :112] = True
+    np.testing.assert_array_equal(pano.valid, expected)
+    stored = tonemap_to_srgb8(pixels, ToneMap(exposure=1.0))
+    np.testing.assert_array_equal(pano.rgb[32:96, :112], stored[:, 16:])
+    assert (pano.rgb[~expected] == 0).all()
+
+
+def test_exr_data_window_outside_the_display_window_is_rejected(tmp_path):
+    path = tmp_path / "outside.exr"
+    write_exr_window(path, radiance(64, 128), W + 10, 0)
+    with pytest.raises(PanoramaError, match="lies outside the 256x128 display window"):
+        read_panorama(path)
+
+
+def test_full_data_window_is_not_reported(tmp_path):
+    path = tmp_path / "full.exr"
+    write_image(path, radiance())
+    assert probe(path).data_window is None

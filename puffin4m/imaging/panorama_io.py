@@ -128,13 +128,16 @@ class PanoramaInfo:
     """Header facts about a panorama file, as OIIO reports them."""
 
     path: str
-    width: int
+    width: int  # the display window: the whole sphere
     height: int
     channels: int
     format: str  # OIIO format name: "jpeg", "png", "openexr", "hdr", "tiff", "webp", ...
     bit_depth: int  # bits per stored sample: 8, 16 (also half), 32 (also float), 64 (double)
     is_float: bool
     has_alpha: bool
+    # the stored pixels (x, y, width, height) within the display window, when they are not all
+    # of it (OpenEXR data windows, TIFF offsets); the rest of the sphere is missing
+    data_window: tuple[int, int, int, int] | None = None
 
 
 @dataclass
@@ -181,7 +184,8 @@ def read_panorama(
     limits: PanoramaLimits = PanoramaLimits(),
     tonemap: ToneMap = ToneMap(),
 ) -> Panorama:
-    """Validate, then decode once into uint8 sRGB plus the validity from alpha and/or mask file.
+    """Validate, then decode once into uint8 sRGB plus the validity from alpha and/or mask file
+    and/or the data window (pixels outside it are missing).
 
     Integer data is converted to uint8 by OIIO while decoding (16-bit: round(x / 257), checked
     exactly by the tests) and float data is read at its stored precision (half stays half), so
@@ -194,13 +198,19 @@ def read_panorama(
         valid = _read_mask(path, info)  # before the big decode: a bad mask fails fast
         pixel_type = ("half" if info.bit_depth == 16 else "float") if info.is_float else "uint8"
         pixels = _decode(inp, path, info.channels, pixel_type)
-    colour = pixels[..., : 1 if info.channels <= 2 else 3]
-    if colour.shape[2] == 1:
-        colour = np.broadcast_to(colour, (info.height, info.width, 3))
-    rgb = tonemap_to_srgb8(colour, tonemap) if info.is_float else np.ascontiguousarray(colour)
+    if info.data_window is not None:
+        pixels, stored = _in_display_window(pixels, info)
+        valid = stored if valid is None else valid & stored
     if info.has_alpha:
         opaque = pixels[..., -1] >= (0.5 if info.is_float else 128)  # alpha >= 0.5
         valid = opaque if valid is None else valid & opaque
+    colour = pixels[..., : 1 if info.channels <= 2 else 3]
+    if colour.shape[2] == 1:
+        colour = np.broadcast_to(colour, (info.height, info.width, 3))
+    if info.is_float:
+        rgb = tonemap_to_srgb8(colour, tonemap, valid)
+    else:
+        rgb = np.ascontiguousarray(colour)
     return Panorama(rgb=rgb, valid=valid, info=info)
 
 
@@ -225,17 +235,22 @@ def _open(path: Path) -> Iterator[oiio.ImageInput]:
 def _checked_info(path: Path, inp: oiio.ImageInput, limits: PanoramaLimits) -> PanoramaInfo:
     """PanoramaInfo from the open file's header, or PanoramaError if it breaks the limits."""
     spec = inp.spec()
+    data = (spec.x - spec.full_x, spec.y - spec.full_y, spec.width, spec.height)
+    display = (spec.full_width, spec.full_height)
     info = PanoramaInfo(
         path=str(path),
-        width=spec.width,
-        height=spec.height,
+        width=display[0],
+        height=display[1],
         channels=spec.nchannels,
         format=inp.format_name(),
         bit_depth=spec.format.size() * 8,
         is_float=spec.format.basetype in _FLOAT_TYPES,
         has_alpha=spec.alpha_channel >= 0,
+        data_window=None if data == (0, 0, *display) else data,
     )
-    problem = _size_problem(info, limits) or _channel_problem(spec)
+    problem = (
+        _size_problem(info, limits) or _data_window_problem(info, limits) or _channel_problem(spec)
+    )
     if problem:
         raise PanoramaError(path, problem)
     return info
@@ -251,6 +266,34 @@ def _size_problem(info: PanoramaInfo, limits: PanoramaLimits) -> str | None:
     if h < limits.min_height:
         return f"height {h} is below the minimum of {limits.min_height}"
     return None
+
+
+def _data_window_problem(info: PanoramaInfo, limits: PanoramaLimits) -> str | None:
+    """Why the stored pixels cannot be placed on the display window's sphere, or None."""
+    if info.data_window is None:
+        return None
+    x, y, w, h = info.data_window
+    if w * h > limits.max_pixels:
+        return f"data window {w}x{h} = {w * h} pixels exceeds the limit of {limits.max_pixels}"
+    if x >= info.width or y >= info.height or x + w <= 0 or y + h <= 0:
+        return (
+            f"data window {w}x{h} at ({x}, {y}) lies outside the {info.width}x{info.height} "
+            "display window: no pixel of the sphere is stored"
+        )
+    return None
+
+
+def _in_display_window(pixels: np.ndarray, info: PanoramaInfo) -> tuple[np.ndarray, np.ndarray]:
+    """The stored pixels placed in the display window (zeros elsewhere; pixels outside it are
+    dropped), and where the sphere is stored, (H, W) bool."""
+    x, y, w, h = info.data_window
+    canvas = np.zeros((info.height, info.width, pixels.shape[2]), pixels.dtype)
+    stored = np.zeros((info.height, info.width), bool)
+    top, left = max(y, 0), max(x, 0)
+    bottom, right = min(y + h, info.height), min(x + w, info.width)
+    canvas[top:bottom, left:right] = pixels[top - y : bottom - y, left - x : right - x]
+    stored[top:bottom, left:right] = True
+    return canvas, stored
 
 
 def _channel_problem(spec: oiio.ImageSpec) -> str | None:
@@ -291,16 +334,19 @@ def _read_mask(path: Path, info: PanoramaInfo) -> np.ndarray | None:
         raise PanoramaError(path, f"mask {err}") from err
 
 
-def tonemap_to_srgb8(linear_rgb: np.ndarray, tonemap: ToneMap = ToneMap()) -> np.ndarray:
+def tonemap_to_srgb8(
+    linear_rgb: np.ndarray, tonemap: ToneMap = ToneMap(), valid: np.ndarray | None = None
+) -> np.ndarray:
     """(H, W, 3) linear float RGB -> uint8 sRGB with the ToneMap (see its docstring).
 
-    NaN, infinite and negative values count as black. Works in row blocks (two passes: the
-    exposure statistics, then the mapping), so memory beyond the output stays small.
+    NaN, infinite and negative values count as black; the exposure is judged on the `valid`
+    pixels only ((H, W) bool; None: all). Works in row blocks (two passes: the exposure
+    statistics, then the mapping), so memory beyond the output stays small.
     """
     if linear_rgb.ndim != 3 or linear_rgb.shape[2] != 3 or linear_rgb.dtype.kind != "f":
         raise ValueError(f"expected (H, W, 3) float RGB, got {linear_rgb.shape} {linear_rgb.dtype}")
     height, width = linear_rgb.shape[:2]
-    stats = exposure_statistics(linear_rgb, tonemap.max_clipped)
+    stats = exposure_statistics(linear_rgb, tonemap.max_clipped, valid)
     scale = exposure_scale(stats, tonemap)
     white = stats.peak * scale if tonemap.white is None else tonemap.white
     curve = functools.partial(TONE_CURVES[tonemap.curve], white=white, knee=tonemap.knee)
@@ -321,31 +367,41 @@ class ExposureStatistics:
     quantile: float  # the brightest channel's quantile at 1 - max_clipped, over the sphere
 
 
-def exposure_statistics(linear_rgb: np.ndarray, max_clipped: float) -> ExposureStatistics:
-    """One pass over an equirectangular linear image in row blocks. The quantile comes from a
-    cos-latitude-weighted histogram of log2 values in 1/32-stop bins (within 2.2%)."""
+def exposure_statistics(
+    linear_rgb: np.ndarray, max_clipped: float, valid: np.ndarray | None = None
+) -> ExposureStatistics:
+    """One pass over an equirectangular linear image in row blocks, over its `valid` pixels
+    (None or none valid: all). The quantile comes from a cos-latitude-weighted histogram of
+    log2 values in 1/32-stop bins (within 2.2%)."""
     height, width = linear_rgb.shape[:2]
+    if valid is not None and not valid.any():
+        valid = None
     weights = np.cos(equirect_row_latitude(np.arange(height), height))
     counts = np.zeros(_HISTOGRAM_BINS + 1)
-    log_sum, peak = 0.0, 0.0
+    log_sum, peak, pixels = 0.0, 0.0, 0
     for rows in _row_blocks(height, width):
         rgb = _light(linear_rgb[rows])
+        row_weights = np.broadcast_to(weights[rows, None], rgb.shape[:2])
+        if valid is not None:  # the valid pixels of the block, (n, 3) and (n,)
+            rgb, row_weights = rgb[valid[rows]], row_weights[valid[rows]]
+        if rgb.size == 0:
+            continue
         lum = rgb @ _LUMA
         log_sum += float(np.log(lum + _LOG_EPS).sum(dtype=np.float64))
+        pixels += lum.size
         peak = max(peak, float(lum.max()))
-        brightest = rgb.max(axis=2)
+        brightest = rgb.max(axis=-1)
         bins = np.floor(
             (np.log2(np.maximum(brightest, _HISTOGRAM_LOW)) - np.log2(_HISTOGRAM_LOW))
             * _HISTOGRAM_STEPS
         ).astype(np.int64)
-        row_weights = np.broadcast_to(weights[rows, None], brightest.shape)
         counts += np.bincount(
             np.clip(bins, 0, _HISTOGRAM_BINS).ravel(), row_weights.ravel(), _HISTOGRAM_BINS + 1
         )
     cumulative = np.cumsum(counts) / counts.sum()
     upper = int(np.searchsorted(cumulative, 1.0 - max_clipped)) + 1  # the bin's upper edge
     quantile = _HISTOGRAM_LOW * 2.0 ** (upper / _HISTOGRAM_STEPS)
-    return ExposureStatistics(math.exp(log_sum / (height * width)), peak, float(quantile))
+    return ExposureStatistics(math.exp(log_sum / pixels), peak, float(quantile))
 
 
 def exposure_scale(stats: ExposureStatistics, tonemap: ToneMap) -> float:
