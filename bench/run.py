@@ -29,6 +29,7 @@ pin_thread_env()
 # dependency cannot break the others
 SECTIONS = {
     "render": "bench.render",
+    "tonemap": "bench.tonemap",
     "pipeline": "bench.pipeline",
     "caption": "bench.caption",
     "align": "bench.align",
