@@ -9,7 +9,7 @@ from puffin4m.engine.config import PipelineConfig, RenderConfig, RunConfig
 from puffin4m.engine.stage import Inputs
 from puffin4m.engine.tables import read_table
 from puffin4m.geometry.camera import focal_from_vfov
-from puffin4m.geometry.sampling import crop_count, sample_cameras
+from puffin4m.geometry.sampling import crop_count, panorama_settings, sample_cameras
 from puffin4m.geometry.terms import photographic_terms
 from puffin4m.imaging import synth
 from puffin4m.imaging.panorama_io import write_image
@@ -100,6 +100,37 @@ def test_cameras_depend_on_content_and_seed_only():
 )
 def test_crop_count_grows_with_resolution(width, expected):
     assert crop_count(width, RenderConfig()) == expected
+
+
+@pytest.mark.parametrize("pano_width", [1024, 2048, 4096])
+def test_no_view_magnifies_its_panorama_more_than_max_magnification(pano_width):
+    settings = panorama_settings(pano_width // 2, RenderConfig())
+    cameras = sample_cameras(0, "00ff00ff00ff00ff", pano_width, settings)
+    factors = [c.upsampling_factor(pano_width // 2) for c in cameras]
+    assert min(factors) >= 1 / 2.0 - 1e-9 and len(cameras) == crop_count(pano_width, settings)
+    assert settings.vfov_deg[1] == 105.0
+
+
+def test_the_vfov_range_narrows_only_where_needed():
+    assert panorama_settings(4096, RenderConfig()) == RenderConfig()  # 8192 x 4096
+    low = panorama_settings(512, RenderConfig()).vfov_deg[0]  # 1024 x 512
+    assert abs(low - math.degrees(2 * math.atan(math.pi * 512 / (2 * 2.0 * 512)))) < 1e-9
+
+
+def test_panoramas_too_small_for_any_view_are_skipped_with_the_reason(tmp_path):
+    folder = tmp_path / "panos"
+    folder.mkdir()
+    write_image(folder / "tiny.png", synth.to_srgb8(synth.room(256)))  # 256 x 128
+    config = PipelineConfig(render=RenderConfig(width=512, height=512))
+    render_folder(folder, tmp_path / "out", config)
+    (row,) = read_table(tmp_path / "out" / "render" / "status.parquet").to_pylist()
+    assert row["status"] == "skipped" and "render.max_magnification" in row["reason"]
+
+
+def test_status_records_the_vfov_range_sampled(rendered):
+    status = read_table(rendered[0] / "render" / "status.parquet").to_pylist()
+    ok = [row for row in status if row["status"] == "ok"]
+    assert ok and all(row["vfov_min"] >= math.radians(20.0) for row in ok)
 
 
 def test_rerun_skips_done_chunks(rendered):

@@ -102,6 +102,9 @@ class RenderConfig:
     max_views: int = 40
     jpeg_quality: int = 95
     max_invalid_fraction: float = 0.01  # views with more missing pixels are not written
+    # no view magnifies its panorama more than this at its centre (crop pixels per panorama
+    # pixel): small panoramas get a narrower vfov range (geometry.sampling.panorama_settings)
+    max_magnification: float = 2.0
     vocabulary: str = "paper"  # photographic terms: built-in name or path to a TOML file
     # cross-view pairs: one initial view (roll = pitch = yaw = 0) and this many targets
     cross_view_targets: int = 4
@@ -124,6 +127,8 @@ class RenderConfig:
             raise ValueError("render: cross-view and photography counts must be >= 0")
         if self.width < 1 or self.height < 1:
             raise ValueError("render.width and render.height must be positive")
+        if not self.max_magnification > 0:
+            raise ValueError(f"render.max_magnification must be > 0, got {self.max_magnification}")
 
     @property
     def ranges(self) -> dict[str, tuple[float, float]]:

@@ -141,7 +141,8 @@ RENDER_STATUS = pa.schema(
         _field(
             "status",
             pa.string(),
-            "ok; failed (at ingest or while rendering); skipped (alignment policy skip)",
+            "ok; failed (at ingest or while rendering); skipped (alignment policy skip, or too "
+            "small for any view within render.max_magnification)",
         ),
         _field("reason", pa.string(), "why it failed, naming the file and the problem"),
         _field("views", pa.int32(), "crops written"),
@@ -152,6 +153,12 @@ RENDER_STATUS = pa.schema(
             "sets_invalid",
             pa.int32(),
             "pairs and groups not written: a view of theirs had too many missing pixels",
+        ),
+        _field(
+            "vfov_min",
+            pa.float64(),
+            "lowest vfov sampled (radians): render.vfov_deg's, raised for small panoramas so no "
+            "view magnifies more than render.max_magnification at its centre",
         ),
     ]
 )

@@ -6,10 +6,13 @@ content hash, so the order of panoramas, the number of workers and the executor 
 
 from __future__ import annotations
 
+import dataclasses
+import math
+
 import numpy as np
 
 from puffin4m.engine.config import RenderConfig
-from puffin4m.geometry.camera import Camera
+from puffin4m.geometry.camera import Camera, vfov_from_focal
 
 
 def seeded_rng(seed: int, *keys: str) -> np.random.Generator:
@@ -46,6 +49,23 @@ def _uniform_cameras(rng: np.random.Generator, count: int, config: RenderConfig)
         )
         for i in range(count)
     ]
+
+
+def magnification_vfov(pano_height: int, config: RenderConfig) -> float:
+    """The narrowest vfov (radians) of a crop that magnifies the panorama at most
+    config.max_magnification times at its centre: upsampling_factor = H / (pi f) >= 1 / max."""
+    return float(vfov_from_focal(config.max_magnification * pano_height / np.pi, config.height))
+
+
+def panorama_settings(pano_height: int, config: RenderConfig) -> RenderConfig | None:
+    """The settings one panorama's cameras are drawn with: the vfov range's low end raised to
+    magnification_vfov (the crop count still follows the width); None when that lies above the
+    range's high end, so every view would magnify more (the panorama is then skipped)."""
+    low, high = config.vfov_deg
+    floor = math.degrees(magnification_vfov(pano_height, config))
+    if floor > high:
+        return None
+    return config if floor <= low else dataclasses.replace(config, vfov_deg=(floor, high))
 
 
 def sample_cameras(seed: int, pano_id: str, pano_width: int, config: RenderConfig) -> list[Camera]:

@@ -167,14 +167,24 @@ def term_heat_maps(counts: np.ndarray, expected: np.ndarray, vocabulary: Vocabul
     return figure
 
 
-def upsampling_histogram(factors: np.ndarray) -> Figure:
-    """Upsampling factors on a log axis, with 1 (below it the crop is magnified) marked."""
+def upsampling_histogram(factors: np.ndarray, threshold: float) -> Figure:
+    """Upsampling factors on a log axis, with 1 (below it the crop is magnified) and the
+    threshold no view goes below (1 / render.max_magnification) marked."""
     figure = Figure(figsize=(7, 3.4), layout="constrained")
     axes = figure.add_subplot()
-    edges = np.geomspace(factors.min() * 0.95, factors.max() * 1.05, 31)
+    low = min(factors.min(), threshold) if threshold > 0 else factors.min()
+    edges = np.geomspace(low * 0.95, factors.max() * 1.05, 31)
     axes.hist(factors, bins=edges, color="#4c78a8")
     axes.set_xscale("log")
     axes.axvline(1.0, color="#e45756", linewidth=2, label="1: below it the crop is magnified")
+    if threshold > 0:
+        axes.axvline(
+            threshold,
+            color="#54a24b",
+            linewidth=2,
+            linestyle="--",
+            label=f"{threshold:.3g}: 1 / render.max_magnification, the lowest allowed",
+        )
     axes.set_xlabel("panorama pixels per crop pixel at the centre")
     axes.set_ylabel("views")
     axes.set_title(f"median {np.median(factors):.3f}, {np.mean(factors < 1.0):.0%} magnified")
@@ -330,7 +340,7 @@ def camera_section(labels: Sequence[Mapping], config: PipelineConfig) -> dict | 
         "cells_filled": int(np.count_nonzero(counts)),
         "cells": counts.size,
         "vocabulary": vocabulary.name,
-        "upsampling": png_data_uri(upsampling_histogram(factors)),
+        "upsampling": png_data_uri(upsampling_histogram(factors, 1.0 / settings.max_magnification)),
         "magnified": int(np.sum(factors < 1.0)),
     }
 

@@ -27,7 +27,12 @@ from puffin4m.engine.errors import MissingInput
 from puffin4m.engine.layout import Layout, policy_rotation
 from puffin4m.engine.stage import Context, Stage, chunk_status
 from puffin4m.geometry.camera import Camera
-from puffin4m.geometry.sampling import sample_cameras, sample_cross_view, sample_photography
+from puffin4m.geometry.sampling import (
+    panorama_settings,
+    sample_cameras,
+    sample_cross_view,
+    sample_photography,
+)
 from puffin4m.geometry.terms import load_vocabulary
 from puffin4m.imaging.panorama_io import Panorama, PanoramaError, encode_jpeg, read_panorama
 from puffin4m.imaging.renderer import render_views
@@ -124,7 +129,14 @@ def render_panorama(
         pano = read_panorama(item.path, config.limits, config.tonemap)
     except PanoramaError as error:
         return PanoramaViews(_status(item.pano_id, item.path, "failed", str(error)))
-    info, settings = pano.info, config.render
+    info, settings = pano.info, panorama_settings(pano.info.height, config.render)
+    if settings is None:
+        reason = (
+            f"{item.path}: not rendered, every view up to vfov {config.render.vfov_deg[1]:g} deg "
+            f"would magnify the {info.width}x{info.height} panorama more than "
+            f"{config.render.max_magnification:g}x (render.max_magnification)"
+        )
+        return PanoramaViews(_status(item.pano_id, item.path, "skipped", reason))
     single = sample_cameras(config.seed, item.pano_id, info.width, settings)
     pair = sample_cross_view(config.seed, item.pano_id, settings)
     groups = sample_photography(config.seed, item.pano_id, settings)
@@ -168,6 +180,7 @@ def render_panorama(
         item.path,
         "ok",
         views=len(labels),
+        vfov_min=settings.ranges["vfov"][0],
         views_invalid=len(single) - len(labels),
         pairs=len(pairs),
         groups=len({r["group_id"] for r in members}),
