@@ -22,7 +22,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import OpenImageIO as oiio
 
 from puffin4m.geometry.camera import equirect_row_latitude
 from puffin4m.imaging import synth
@@ -30,6 +29,7 @@ from puffin4m.imaging.panorama_io import (
     ToneMap,
     exposure_scale,
     exposure_statistics,
+    read_linear,
     tonemap_to_srgb8,
     write_image,
 )
@@ -49,7 +49,7 @@ MIN_CONTRAST = 0.85
 
 def run(quick: bool) -> dict:
     """Every panorama through the three renderings; print the table, write tiles, return."""
-    inputs = {p.stem: _read_linear(p) for p in sorted(SHARED.glob("*.hdr"))}
+    inputs = {p.stem: read_linear(p) for p in sorted(SHARED.glob("*.hdr"))}
     if not inputs:
         inputs = {"synth_outdoor": synth.outdoor(1024)}
     tiles = RESULTS_DIR / "tonemap"
@@ -59,14 +59,6 @@ def run(quick: bool) -> dict:
         rows.append(_measure(name, linear, tiles / f"{name}.jpg"))
     print(_table(rows))
     return {"panoramas": rows, "tiles": str(tiles), "renderings": list(RENDERINGS)}
-
-
-def _read_linear(path: Path) -> np.ndarray:
-    inp = oiio.ImageInput.open(str(path))
-    try:
-        return inp.read_image(0, 0, 0, 3, "float")
-    finally:
-        inp.close()
 
 
 def sphere_luma(rgb8: np.ndarray) -> tuple[float, float]:

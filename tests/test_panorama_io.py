@@ -24,6 +24,7 @@ from puffin4m.imaging.panorama_io import (
     find_panoramas,
     mask_path_for,
     probe,
+    read_linear,
     read_panorama,
     tonemap_to_srgb8,
     write_image,
@@ -250,7 +251,7 @@ def test_well_exposed_shared_hdrs_keep_their_key_and_contrast():
     within 15% of its mean luma and with at least 0.85 of its contrast (luma std)."""
     checked = 0
     for path in HDRS:
-        linear = _decode_float(path)
+        linear = read_linear(path)
         stats = exposure_statistics(linear, ToneMap().max_clipped)
         if stats.quantile > 1.0:
             continue  # over-exposed as stored: the exposure rule rescales it
@@ -259,16 +260,6 @@ def test_well_exposed_shared_hdrs_keep_their_key_and_contrast():
         assert abs(mean / stored_mean - 1) <= 0.15 and std >= 0.85 * stored_std, path.name
         checked += 1
     assert checked >= 2
-
-
-def _decode_float(path):
-    import OpenImageIO as oiio
-
-    inp = oiio.ImageInput.open(str(path))
-    try:
-        return inp.read_image(0, 0, 0, 3, "float")
-    finally:
-        inp.close()
 
 
 @pytest.mark.parametrize(
@@ -583,6 +574,9 @@ def test_exr_data_window_is_placed_in_the_display_window_and_the_rest_is_missing
     stored = tonemap_to_srgb8(pixels, ToneMap(exposure=1.0))
     np.testing.assert_array_equal(pano.rgb[32:96, :112], stored[:, 16:])
     assert (pano.rgb[~expected] == 0).all()
+    linear = read_linear(path)
+    np.testing.assert_array_equal(linear[32:96, :112], pixels[:, 16:])
+    assert (linear[~expected] == 0).all()
 
 
 def test_exr_data_window_outside_the_display_window_is_rejected(tmp_path):
@@ -596,3 +590,9 @@ def test_full_data_window_is_not_reported(tmp_path):
     path = tmp_path / "full.exr"
     write_image(path, radiance())
     assert probe(path).data_window is None
+
+
+def test_read_linear_refuses_integer_images(tmp_path):
+    write_image(tmp_path / "eight.png", gradient_rgb())
+    with pytest.raises(PanoramaError, match="not a float image"):
+        read_linear(tmp_path / "eight.png")

@@ -412,3 +412,18 @@ def test_chromium_check_sees_broken_pages(chromium, tmp_path):
     assert [i["width"] for i in loaded["images"]] == [0, 0]
     assert any(e.get("type") == "error" for e in loaded["errors"])
     assert any(url.startswith("https:") for url in loaded["requests"])
+
+
+def test_tone_mapping_tiles_show_each_float_panorama_beside_its_stored_exposure(tmp_path):
+    panoramas, out = tmp_path / "panoramas", tmp_path / "out"
+    panoramas.mkdir()
+    write_image(panoramas / "sky.exr", synth.outdoor(256, 2))
+    write_image(panoramas / "room.jpg", synth.to_srgb8(synth.room(256, 0)))
+    (tmp_path / "config.toml").write_text(CONFIG)
+    config = load_config(tmp_path / "config.toml")
+    ingest.run(panoramas, out, config)
+    (tile,) = report.tonemap_section(out, config)
+    assert tile["name"] == "sky.exr" and tile["src"].startswith("data:image/jpeg;base64,")
+    assert re.fullmatch(r"\d+ / \d+", tile["stored"]) and re.fullmatch(r"\d+ / \d+", tile["mapped"])
+    (panoramas / "sky.exr").unlink()  # the source is gone: nothing to show
+    assert report.tonemap_section(out, config) is None

@@ -214,6 +214,21 @@ def read_panorama(
     return Panorama(rgb=rgb, valid=valid, info=info)
 
 
+def read_linear(path: str | os.PathLike, limits: PanoramaLimits = PanoramaLimits()) -> np.ndarray:
+    """The colour of a float panorama as stored, (H, W, 3) float32 linear, before tone mapping
+    (its data window placed in the display window, zeros elsewhere)."""
+    path = Path(path)
+    with _open(path) as inp:
+        info = _checked_info(path, inp, limits)
+        if not info.is_float:
+            raise PanoramaError(path, f"not a float image ({info.format}, {info.bit_depth}-bit)")
+        pixels = _decode(inp, path, info.channels, "float")
+    if info.data_window is not None:
+        pixels, _ = _in_display_window(pixels, info)
+    colour = pixels[..., : 1 if info.channels <= 2 else 3]
+    return np.ascontiguousarray(np.broadcast_to(colour, (info.height, info.width, 3)))
+
+
 @contextmanager
 def _open(path: Path) -> Iterator[oiio.ImageInput]:
     """An open OIIO reader for path (colour as stored, not premultiplied), closed afterwards."""

@@ -18,6 +18,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from importlib.metadata import version
 from pathlib import Path
 
+import cv2
 import jinja2
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -30,7 +31,7 @@ from puffin4m.engine.config import PipelineConfig
 from puffin4m.engine.layout import Layout
 from puffin4m.engine.stage import reason_kind
 from puffin4m.geometry.terms import PARAMETERS, Vocabulary, load_vocabulary
-from puffin4m.imaging.panorama_io import encode_jpeg
+from puffin4m.imaging.panorama_io import ToneMap, encode_jpeg, read_linear, tonemap_to_srgb8
 from puffin4m.inspect import preview
 
 SECTIONS = (
@@ -39,12 +40,15 @@ SECTIONS = (
     ("cameras", "Camera distributions"),
     ("terms", "Term cells"),
     ("upsampling", "Upsampling factor"),
+    ("tonemap", "Tone mapping"),
     ("alignment", "Alignment"),
     ("captions", "Captions"),
     ("previews", "Contact sheets"),
 )
 ANGLES = ("roll", "pitch", "vfov", "yaw")
 EXAMPLES = 3  # examples shown per failure reason
+TONEMAP_TILES = 8  # float panoramas shown in the tone mapping section, at most
+TONEMAP_TILE = (512, 256)
 _TEMPLATES = jinja2.Environment(
     loader=jinja2.PackageLoader("puffin4m", "data/templates"),
     autoescape=True,
@@ -400,6 +404,37 @@ def caption_section(rows: Sequence[Mapping]) -> dict | None:
     }
 
 
+def tonemap_section(out: str | Path, config: PipelineConfig) -> list[dict] | None:
+    """Per float panorama of the run (the first TONEMAP_TILES whose files are still there): its
+    stored exposure beside the run's tone mapping, with the mean and standard deviation of the
+    8-bit luma of each; None without float panoramas."""
+    rows = tables.read_rows(ingest.table_path(out))
+    paths = [r["path"] for r in rows if r["status"] == "ok" and r["is_float"]]
+    paths = [p for p in paths if Path(p).is_file()][:TONEMAP_TILES]
+    if not paths:
+        return None
+    tiles = []
+    for path in paths:
+        linear = read_linear(path, config.limits)
+        pair = [
+            tonemap_to_srgb8(linear, ToneMap(curve="clip", exposure=1.0)),
+            tonemap_to_srgb8(linear, config.tonemap),
+        ]
+        luma = [
+            (p.astype(np.float32) @ np.array([0.2126, 0.7152, 0.0722], np.float32)) for p in pair
+        ]
+        small = [cv2.resize(p, TONEMAP_TILE, interpolation=cv2.INTER_AREA) for p in pair]
+        tiles.append(
+            {
+                "name": Path(path).name,
+                "src": jpeg_data_uri(np.concatenate(small, axis=1)),
+                "stored": f"{luma[0].mean():.0f} / {luma[0].std():.0f}",
+                "mapped": f"{luma[1].mean():.0f} / {luma[1].std():.0f}",
+            }
+        )
+    return tiles
+
+
 def gather(out: str | Path, config: PipelineConfig, count: int = 64, seed: int = 0) -> dict:
     """Everything the page shows, read from the output folder."""
     out, layout = Path(out), Layout(out)
@@ -421,6 +456,7 @@ def gather(out: str | Path, config: PipelineConfig, count: int = 64, seed: int =
         "cameras": camera_section(labels, config),
         "alignment": alignment_section(alignment),
         "captions": caption_section(captions),
+        "tonemap": tonemap_section(out, config),
         "sheets": [
             {"name": name, "title": sheet_titles[name], "src": jpeg_data_uri(picture)}
             for name, picture in preview.contact_sheets(
