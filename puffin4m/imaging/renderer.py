@@ -16,12 +16,12 @@ number of views sample it:
   pixel, a little finer than the footprint (`sharpened_level`), and the two nearest levels are
   sampled bilinearly (wrapping at the seam, interpolating across the poles) and blended.
 
-A level's filter is a Gaussian of about 0.95 of its pixel (bilinear lookup included), wider
-than the box a sensor pixel integrates (0.29 of the footprint: the supersampled reference
-`supersampled_view`). Sampling finer levels trades that blur against aliasing; blends with level
-0, which is not prefiltered, leak aliasing sooner than blends of two Gaussian levels, so the
-offset is smaller while level 0 takes part. The offsets are the largest that keep 2- and 3-pixel
-checkerboards and 1-pixel stripes near a pole flat (pixel std < 8 of 255; plain bilinear: 99).
+A level's filter is a Gaussian of standard deviation 0.85-0.95 of its pixel (bilinear lookup
+included), wider than the box a sensor pixel integrates (0.29 of the footprint: the supersampled
+reference `supersampled_view`). Sampling finer levels trades that blur against aliasing; blends
+with level 0, which is not prefiltered, leak aliasing sooner than blends of two Gaussian levels,
+so the offset is smaller while level 0 takes part. The offsets are the largest that keep 2- and
+3-pixel checkerboards and 1-pixel stripes near a pole flat (pixel std < 8 of 255; bilinear: 99).
 So the filter of every output pixel follows its footprint: no aliasing on fine texture, little
 blur on coarse texture, no seam, no pole artefact.
 """
