@@ -321,7 +321,8 @@ def render_view(pyramid: Pyramid, camera: Camera, align: np.ndarray | None = Non
 
     Every pixel blends the two pyramid levels around its footprint level. Footprints shrink
     smoothly away from the view centre, so a view spans two or three levels; each level is
-    sampled only over the bounding box of the pixels that use it.
+    sampled only over the bounding box of the pixels that use it, and compensated only over
+    the rows they read.
     """
     u, v = camera.equirect_coordinates(pyramid.width, pyramid.height, align)
     top = len(pyramid.levels) - 1
@@ -343,8 +344,11 @@ def render_view(pyramid: Pyramid, camera: Camera, align: np.ndarray | None = Non
     )
     for m in range(first, last + 2):
         as_below, as_above = lowest == m, lowest == m - 1  # pixels using level m as either
-        box = _bounding_box(as_below | as_above)
-        sample = _sample_level(pyramid, m, u[box], v[box])
+        users = (as_below | as_above).astype(np.uint8)
+        box = _bounding_box(users)
+        # only the rows those pixels read are latitude-compensated (the box's others are unused)
+        low, high = cv2.minMaxLoc(v[box], users[box])[:2]
+        sample = _sample_level(pyramid, m, u[box], v[box], (low, high))
         for target, used in ((below, as_below), (above, as_above)):
             cv2.copyTo(sample, used[box].astype(np.uint8), target[box])
     return _blend(below, above, (level - lowest).astype(np.float32))
