@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
+from puffin4m.engine.config import TONE_CURVE_NAMES
 from puffin4m.imaging.panorama_io import (
     TONE_CURVES,
     PanoramaError,
@@ -231,6 +232,10 @@ def test_knee_curve_is_continuous_with_slope_one_and_reaches_white_at_white():
     y = TONE_CURVES["knee"](x, white=4.0, knee=0.6)[0, :, 0]
     assert abs((y[1] - y[0]) / 2e-4 - 1.0) < 1e-2
     assert abs(y[2] - 1.0) < 1e-6 and y[3] == np.float32(0.3)
+
+
+def test_the_config_names_the_tone_curves_implemented():
+    assert set(TONE_CURVES) == set(TONE_CURVE_NAMES)
 
 
 @pytest.mark.parametrize("curve", TONE_CURVES)

@@ -421,7 +421,7 @@ def test_tone_mapping_tiles_show_each_float_panorama_beside_its_stored_exposure(
     write_image(panoramas / "room.jpg", synth.to_srgb8(synth.room(256, 0)))
     (tmp_path / "config.toml").write_text(CONFIG)
     config = load_config(tmp_path / "config.toml")
-    ingest.run(panoramas, out, config)
+    run_stage("ingest", out, config, inputs=Inputs(pano_dir=panoramas))
     (tile,) = report.tonemap_section(out, config)
     assert tile["name"] == "sky.exr" and tile["src"].startswith("data:image/jpeg;base64,")
     assert re.fullmatch(r"\d+ / \d+", tile["stored"]) and re.fullmatch(r"\d+ / \d+", tile["mapped"])

@@ -67,20 +67,19 @@ class ToneMap:
     key: float = 0.18  # "key": where the log-average luminance lands
 
     def __post_init__(self) -> None:
-        problems = [
-            self.curve not in TONE_CURVE_NAMES and f"curve must be one of {TONE_CURVE_NAMES}",
-            not (
-                self.exposure in EXPOSURES
-                or (not isinstance(self.exposure, (str, bool)) and self.exposure > 0)
-            )
-            and f"exposure must be one of {EXPOSURES} or a number > 0",
-            not (self.white is None or self.white > 0) and "white must be > 0 or None",
-            not 0 < self.knee < 1 and "knee must be in (0, 1)",
-            not 0 < self.max_clipped < 1 and "max_clipped must be in (0, 1)",
-            not self.dark_stops > 0 and "dark_stops must be > 0",
-            not self.key > 0 and "key must be > 0",
-        ]
-        problems = [p for p in problems if p]
+        exposure_ok = self.exposure in EXPOSURES or (
+            not isinstance(self.exposure, (str, bool)) and self.exposure > 0
+        )
+        checks = (
+            (self.curve in TONE_CURVE_NAMES, f"curve must be one of {TONE_CURVE_NAMES}"),
+            (exposure_ok, f"exposure must be one of {EXPOSURES} or a number > 0"),
+            (self.white is None or self.white > 0, "white must be > 0 or None"),
+            (0 < self.knee < 1, "knee must be in (0, 1)"),
+            (0 < self.max_clipped < 1, "max_clipped must be in (0, 1)"),
+            (self.dark_stops > 0, "dark_stops must be > 0"),
+            (self.key > 0, "key must be > 0"),
+        )
+        problems = [message for ok, message in checks if not ok]
         if problems:
             raise ValueError(f"ToneMap: {'; '.join(problems)}, got {self}")
 

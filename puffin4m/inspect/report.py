@@ -408,7 +408,7 @@ def tonemap_section(out: str | Path, config: PipelineConfig) -> list[dict] | Non
     """Per float panorama of the run (the first TONEMAP_TILES whose files are still there): its
     stored exposure beside the run's tone mapping, with the mean and standard deviation of the
     8-bit luma of each; None without float panoramas."""
-    rows = tables.read_rows(ingest.table_path(out))
+    rows = tables.read_rows(Layout(out).panoramas_table)
     paths = [r["path"] for r in rows if r["status"] == "ok" and r["is_float"]]
     paths = [p for p in paths if Path(p).is_file()][:TONEMAP_TILES]
     if not paths:
