@@ -1,4 +1,6 @@
-"""The held-out split: perceptual hashes, near-duplicate groups, seeded sides, the stage."""
+"""The held-out split: near-duplicate signatures, near-duplicate groups, seeded sides, the stage."""
+
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -7,10 +9,12 @@ import pytest
 from puffin4m.engine.config import PipelineConfig, SplitConfig
 from puffin4m.engine.layout import Layout
 from puffin4m.engine.stage import Inputs
-from puffin4m.imaging.panorama_io import write_image
+from puffin4m.imaging.panorama_io import read_panorama, write_image
 from puffin4m.pipeline import run_stage
 from puffin4m.stages import split
 from puffin4m.stages import split as split_stage
+
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "panoramas"
 
 
 def scene(seed: int, width: int = 256) -> np.ndarray:
@@ -26,20 +30,66 @@ def scene(seed: int, width: int = 256) -> np.ndarray:
 def bits_apart(a: np.ndarray, b: np.ndarray) -> int:
     return int(
         split.hamming_distances(
-            np.array([split.perceptual_hash(a)], np.uint64),
-            np.array([split.perceptual_hash(b)], np.uint64),
+            np.array([split.panorama_signature(a)], np.uint64),
+            np.array([split.panorama_signature(b)], np.uint64),
         )[0, 0]
     )
 
 
-def test_phash_sees_through_resizing_compression_and_exposure():
+def turned(rgb: np.ndarray, degrees: float) -> np.ndarray:
+    """The panorama with its heading turned: its columns shifted circularly."""
+    return np.roll(rgb, round(rgb.shape[1] * degrees / 360.0), axis=1)
+
+
+def copies(rgb: np.ndarray) -> dict[str, np.ndarray]:
+    """Near duplicates of a panorama: other headings, the mirror image, re-encoded, resized and
+    re-exposed versions, and all of these at once."""
+    half = cv2.resize(rgb, (rgb.shape[1] // 2, rgb.shape[0] // 2), interpolation=cv2.INTER_AREA)
+    jpeg = cv2.imdecode(cv2.imencode(".jpg", half, [cv2.IMWRITE_JPEG_QUALITY, 40])[1], 1)
+    found = {f"heading +{d}": turned(rgb, d) for d in (10, 45, 90, 180, 233)}
+    found |= {
+        "mirrored": rgb[:, ::-1],
+        "half size, JPEG q40": jpeg,
+        "brighter": np.clip(rgb * 1.2 + 10, 0, 255).astype(np.uint8),
+        "darker": (rgb * 0.6).astype(np.uint8),
+        "gamma 0.7": (255 * (rgb / 255.0) ** 0.7).astype(np.uint8),
+        "turned, mirrored, JPEG": cv2.imdecode(
+            cv2.imencode(".jpg", turned(half, 37)[:, ::-1], [cv2.IMWRITE_JPEG_QUALITY, 50])[1], 1
+        ),
+    }
+    return found
+
+
+def test_signature_is_exactly_the_same_for_whole_thumbnail_turns_and_the_mirror_image():
+    image = scene(1, 1024)  # 8 panorama columns per thumbnail column
+    for degrees in (45, 90, 180, 360 * 8 / 1024 * 5):
+        assert split.panorama_signature(turned(image, degrees)) == split.panorama_signature(image)
+    assert split.panorama_signature(image[:, ::-1]) == split.panorama_signature(image)
+
+
+def test_signature_sees_through_headings_mirroring_resizing_compression_and_exposure():
     image = scene(1, 1024)
-    smaller = cv2.resize(image, (512, 256), interpolation=cv2.INTER_AREA)
-    jpeg = cv2.imdecode(cv2.imencode(".jpg", smaller, [cv2.IMWRITE_JPEG_QUALITY, 40])[1], 1)
-    brighter = np.clip(image * 1.2 + 10, 0, 255).astype(np.uint8)
-    assert bits_apart(image, jpeg) <= 4
-    assert bits_apart(image, brighter) <= 4
-    assert min(bits_apart(image, scene(seed)) for seed in range(2, 8)) > 12
+    distances = {name: bits_apart(image, copy) for name, copy in copies(image).items()}
+    assert max(distances.values()) <= 6, distances  # joined at the default of 8 bits
+    assert min(bits_apart(image, scene(seed, 1024)) for seed in range(2, 30)) > 12
+
+
+@pytest.mark.skipif(not SHARED.is_dir(), reason="the shared panoramas are not here")
+def test_real_panoramas_group_with_their_copies_and_never_with_each_other():
+    config = PipelineConfig()
+    panoramas = {}
+    for path in sorted(SHARED.iterdir()):
+        if path.suffix.lower() in (".jpg", ".png", ".hdr"):
+            rgb = read_panorama(path, config.limits, config.tonemap).rgb
+            panoramas[path.name] = cv2.resize(rgb, (2048, 1024), interpolation=cv2.INTER_AREA)
+    bits = config.split.near_duplicate_bits
+    for name, rgb in panoramas.items():
+        distances = {copy: bits_apart(rgb, image) for copy, image in copies(rgb).items()}
+        assert max(distances.values()) <= bits, (name, distances)
+    names = sorted(panoramas)
+    signatures = np.array([split.panorama_signature(panoramas[n]) for n in names], np.uint64)
+    apart = split.hamming_distances(signatures, signatures)[np.triu_indices(len(names), 1)]
+    assert apart.min() > bits + 2
 
 
 def test_hamming_distances():
@@ -100,7 +150,7 @@ def test_near_duplicates_share_the_side_of_their_smallest_id():
     assert {side for _, side in sides} == {split.HELDOUT, split.TRAIN}
 
 
-def test_a_panorama_without_hash_is_its_own_group():
+def test_a_panorama_without_signature_is_its_own_group():
     pano_ids = ids(3)
     sides = split.assign_split(pano_ids, [7, None, 7], seed=0, heldout_fraction=0.5, max_bits=0)
     assert sides[1] == (pano_ids[1], side_of(pano_ids[1], 0, 0.5))
@@ -109,11 +159,14 @@ def test_a_panorama_without_hash_is_its_own_group():
 
 @pytest.fixture
 def ingested(tmp_path):
-    """Six panoramas, one of them also saved as a re-encoded near duplicate."""
+    """Six panoramas; the first also saved re-encoded, and with its heading turned by 10, 45,
+    90 and 180 degrees."""
     folder = tmp_path / "panos"
     for seed in range(6):
         write_image(folder / f"pano_{seed}.png", scene(seed))
     write_image(folder / "pano_0_copy.jpg", scene(0), quality=60)
+    for degrees in (10, 45, 90, 180):
+        write_image(folder / f"pano_0_turned_{degrees}.png", turned(scene(0), degrees))
     out = tmp_path / "out"
     config = PipelineConfig(split=SplitConfig(heldout_fraction=0.5))
     run_stage("ingest", out, config, inputs=Inputs(folder))
@@ -123,19 +176,22 @@ def ingested(tmp_path):
 def test_split_stage_groups_near_duplicates_and_partitions(ingested):
     out, config = ingested
     summary = run_stage("split", out, config)
-    assert summary["panoramas"] == 7 and summary["near_duplicates"] == 1
+    assert summary["panoramas"] == 11 and summary["near_duplicates"] == 5
     table = split_stage.tables.read_table(Layout(out).split_table).to_pylist()
     paths = {item.pano_id: item.path for item in Layout(out).panoramas()}
     originals = {paths[r["pano_id"]].rsplit("/", 1)[-1]: r for r in table}
-    pair = originals["pano_0.png"], originals["pano_0_copy.jpg"]
-    assert pair[0]["group"] == pair[1]["group"] == min(r["pano_id"] for r in pair)
-    assert pair[0]["split"] == pair[1]["split"]
+    same = [r for name, r in originals.items() if name.startswith("pano_0")]
+    assert len(same) == 6
+    assert {r["group"] for r in same} == {min(r["pano_id"] for r in same)}
+    assert len({r["split"] for r in same}) == 1
+    others = [r for name, r in originals.items() if not name.startswith("pano_0")]
+    assert len({r["group"] for r in others}) == 5
     heldout, train = Layout(out).heldout_ids(), Layout(out).train_ids()
     assert heldout and train and not heldout & train
     assert heldout | train == set(paths)
 
 
-def test_split_stage_rerun_reuses_hashes_and_is_identical(ingested, monkeypatch):
+def test_split_stage_rerun_reuses_signatures_and_is_identical(ingested, monkeypatch):
     out, config = ingested
     run_stage("split", out, config)
     first = Layout(out).split_table.read_bytes()

@@ -158,7 +158,7 @@ class SplitConfig:
     """Which panoramas are held out for the benchmarks (puffin4m.stages.split)."""
 
     heldout_fraction: float = 0.01  # 1% of 200K panoramas: 2,000 for 1,650 benchmark images
-    near_duplicate_bits: int = 8  # pHash Hamming distance (of 64 bits) that joins two panoramas
+    near_duplicate_bits: int = 8  # signature Hamming distance (of 64 bits) joining panoramas
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.heldout_fraction <= 1.0:

@@ -172,15 +172,16 @@ SPLIT = pa.schema(
         _field(
             "group",
             pa.string(),
-            "smallest pano id among its near duplicates (pHash); a group shares one side",
+            "smallest pano id among its near duplicates (signature); a group shares one side",
         ),
         _field(
-            "phash",
+            "signature",
             pa.string(),
-            "64-bit DCT perceptual hash of a 32 x 32 grey thumbnail, 16 hex digits; null if the "
-            "panorama could not be decoded",
+            "64-bit near-duplicate signature, the same for any heading and for the mirror image "
+            "(puffin4m.stages.split.panorama_signature), 16 hex digits; null if the panorama "
+            "could not be decoded",
         ),
-        _field("reason", pa.string(), "why there is no phash, naming the file and the problem"),
+        _field("reason", pa.string(), "why there is no signature, naming the file and the problem"),
     ]
 )
 

@@ -1,11 +1,13 @@
 """Stage `split`: the held-out split of the ingested panoramas.
 
 OUT/split/split.parquet has one row per usable panorama: pano_id, split (train or heldout),
-group (smallest id of its near duplicates) and phash. The shards stage trains only on
-`Layout.train_ids()`; the benchmarks are built only from `Layout.heldout_ids()`.
+group (smallest id of its near duplicates) and signature (the near-duplicate signature). The
+shards stage trains only on `Layout.train_ids()`; the benchmarks are built only from
+`Layout.heldout_ids()`.
 
-A panorama's hash is a function of its content, and its id is its content hash, so a re-run
-reuses the hashes already in the table and decodes only new panoramas (and failed ones).
+A panorama's signature is a function of its content, and its id is its content hash, so a
+re-run reuses the signatures already in the table and decodes only new panoramas (and failed
+ones).
 
 Which panoramas only the benchmarks may use:
 
@@ -14,12 +16,17 @@ Decided by panorama, never by view, so no crop of a benchmark panorama reaches t
 - Each panorama gets a score in [0, 1) from a seeded hash of its id; it is held out when the
   score is below the held-out fraction. The score depends on nothing else, so adding panoramas
   leaves the others where they were.
-- Near duplicates (the same place re-encoded, resized or re-exposed) share a side: panoramas
-  whose perceptual hashes differ in at most `max_bits` of 64 bits are joined, and each connected
-  group follows the score of its smallest id.
+- Near duplicates (the same place re-encoded, resized, re-exposed, saved with another heading
+  or mirrored) share a side: panoramas whose signatures differ in at most `max_bits` of 64
+  bits are joined, and each connected group follows the score of its smallest id.
 
-The perceptual hash is the DCT pHash: the 8 x 8 lowest frequencies of the DCT of a 32 x 32 grey
-thumbnail, each bit saying whether a coefficient is above their median.
+The signature does not change when a panorama is turned about the vertical axis (a circular
+shift of its columns) or mirrored left-right (a reversal), because it is made of the magnitudes
+of a Fourier transform along longitude: the grey panorama is shrunk to 64 x 128 (latitude x
+longitude), its values replaced by their ranks (so brightness, contrast and gamma changes do
+not matter), each row's Fourier magnitudes at longitude frequencies 0..7 taken, and those
+smoothed along latitude by the 8 lowest DCT frequencies: 8 x 8 numbers, each bit saying
+whether one is above their median (the pHash rule).
 """
 
 from __future__ import annotations
@@ -38,34 +45,50 @@ from puffin4m.engine.layout import PanoramaFile
 from puffin4m.engine.stage import Context, Stage
 from puffin4m.imaging.panorama_io import PanoramaError, read_panorama
 
-HASH_SIZE = 8  # 8 x 8 DCT coefficients: a 64-bit hash
-THUMBNAIL_SIZE = 32
+SIGNATURE_ROWS, SIGNATURE_COLUMNS = 64, 128  # the grey thumbnail: latitude x longitude
+SIGNATURE_SIZE = 8  # 8 latitude frequencies x 8 longitude frequencies: 64 bits
 _ROW_BLOCK = 256  # rows compared at a time: 256 x 200K uint64 XORs are 400 MB
 HELDOUT, TRAIN = "heldout", "train"
+_LATITUDE_DCT = np.cos(
+    np.pi
+    * np.arange(SIGNATURE_SIZE)[:, None]
+    * (2 * np.arange(SIGNATURE_ROWS)[None, :] + 1)
+    / (2 * SIGNATURE_ROWS)
+)
 
 
-def perceptual_hash(rgb: np.ndarray) -> int:
-    """64-bit DCT pHash of an (H, W, 3) uint8 RGB image (most significant bit first)."""
+def _ranks(values: np.ndarray) -> np.ndarray:
+    """Each value's rank among all of them in [0, 1), ties sharing their mean rank."""
+    flat = values.ravel()
+    _, inverse, counts = np.unique(flat, return_inverse=True, return_counts=True)
+    middle = np.cumsum(counts) - (counts + 1) / 2.0
+    return (middle[inverse] / flat.size).reshape(values.shape)
+
+
+def panorama_signature(rgb: np.ndarray) -> int:
+    """64-bit near-duplicate signature of an (H, W, 3) uint8 RGB equirectangular panorama, the
+    same for any heading and for the mirror image (most significant bit first)."""
     grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32)
-    thumbnail = cv2.resize(grey, (THUMBNAIL_SIZE, THUMBNAIL_SIZE), interpolation=cv2.INTER_AREA)
-    low = cv2.dct(thumbnail)[:HASH_SIZE, :HASH_SIZE]
+    thumbnail = cv2.resize(grey, (SIGNATURE_COLUMNS, SIGNATURE_ROWS), interpolation=cv2.INTER_AREA)
+    magnitudes = np.abs(np.fft.rfft(_ranks(thumbnail), axis=1))[:, :SIGNATURE_SIZE]
+    low = _LATITUDE_DCT @ magnitudes
     bits = (low > np.median(low)).ravel()
     return int.from_bytes(np.packbits(bits).tobytes(), "big")
 
 
 def hamming_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(len(a), len(b)) number of differing bits between uint64 hashes."""
+    """(len(a), len(b)) number of differing bits between uint64 signatures."""
     return np.bitwise_count(np.bitwise_xor(a[:, None], b[None, :]))
 
 
-def near_duplicate_pairs(hashes: np.ndarray, max_bits: int) -> tuple[np.ndarray, np.ndarray]:
-    """Index pairs (i < j) of hashes at most max_bits apart. Every pair is compared, a block
-    of rows against the rows from there on (200K hashes: 2e10 pairs, 1-2 minutes, one core)."""
-    hashes = np.asarray(hashes, np.uint64)
+def near_duplicate_pairs(signatures: np.ndarray, max_bits: int) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (i < j) of signatures at most max_bits apart. Every pair is compared, a
+    block of rows against the rows from there on (200K: 2e10 pairs, 1-2 minutes, one core)."""
+    signatures = np.asarray(signatures, np.uint64)
     first, second = [], []
-    for start in range(0, len(hashes), _ROW_BLOCK):
-        block = hashes[start : start + _ROW_BLOCK]
-        rows, cols = np.nonzero(hamming_distances(block, hashes[start:]) <= max_bits)
+    for start in range(0, len(signatures), _ROW_BLOCK):
+        block = signatures[start : start + _ROW_BLOCK]
+        rows, cols = np.nonzero(hamming_distances(block, signatures[start:]) <= max_bits)
         keep = rows < cols
         first.append(rows[keep] + start)
         second.append(cols[keep] + start)
@@ -96,18 +119,18 @@ def heldout_score(seed: int, pano_id: str) -> float:
 
 def assign_split(
     pano_ids: list[str],
-    phashes: list[int | None],
+    signatures: list[int | None],
     seed: int,
     heldout_fraction: float,
     max_bits: int,
 ) -> list[tuple[str, str]]:
     """(group, split) per panorama: group is the smallest id among its near duplicates (a
-    panorama without a hash is its own group), split is that id's side."""
+    panorama without a signature is its own group), split is that id's side."""
     order = np.argsort(pano_ids, kind="stable")
     ids = [pano_ids[i] for i in order]
-    hashed = np.array([phashes[i] is not None for i in order], bool)
-    positions = np.flatnonzero(hashed)
-    values = np.array([phashes[order[i]] for i in positions], np.uint64)
+    signed = np.array([signatures[i] is not None for i in order], bool)
+    positions = np.flatnonzero(signed)
+    values = np.array([signatures[order[i]] for i in positions], np.uint64)
     pair_first, pair_second = near_duplicate_pairs(values, max_bits)
     labels = connected_components(len(ids), positions[pair_first], positions[pair_second])
     result = [("", "")] * len(ids)
@@ -118,38 +141,43 @@ def assign_split(
     return result
 
 
-def hash_panorama(item: PanoramaFile, config: PipelineConfig) -> dict:
-    """{pano_id, phash (16 hex digits or None), reason} of one panorama."""
+def sign_panorama(item: PanoramaFile, config: PipelineConfig) -> dict:
+    """{pano_id, signature (16 hex digits or None), reason} of one panorama."""
     try:
         pano = read_panorama(item.path, config.limits, config.tonemap)
     except PanoramaError as error:
-        return {"pano_id": item.pano_id, "phash": None, "reason": str(error)}
-    return {"pano_id": item.pano_id, "phash": f"{perceptual_hash(pano.rgb):016x}", "reason": None}
+        return {"pano_id": item.pano_id, "signature": None, "reason": str(error)}
+    signature = f"{panorama_signature(pano.rgb):016x}"
+    return {"pano_id": item.pano_id, "signature": signature, "reason": None}
 
 
-def _previous_hashes(table_path: Path) -> dict[str, dict]:
+def _previous_signatures(table_path: Path) -> dict[str, dict]:
+    """Signatures of an earlier run; none from a table of another signature kind."""
     if not table_path.exists():
         return {}
-    rows = tables.read_table(table_path).select(["pano_id", "phash", "reason"]).to_pylist()
-    return {row["pano_id"]: row for row in rows if row["phash"] is not None}
+    table = tables.read_table(table_path)
+    if "signature" not in table.schema.names:
+        return {}
+    rows = table.select(["pano_id", "signature", "reason"]).to_pylist()
+    return {row["pano_id"]: row for row in rows if row["signature"] is not None}
 
 
 def split(ctx: Context) -> dict:
     """Write OUT/split/split.parquet for every ok panorama of OUT/ingest."""
     config, executor = ctx.config, ctx.executor
-    previous = _previous_hashes(ctx.layout.split_table)
+    previous = _previous_signatures(ctx.layout.split_table)
     items = ctx.layout.panoramas()
     todo = [item for item in items if item.pano_id not in previous]
-    hashed = {
+    signed = {
         row["pano_id"]: row
         for row in executor.map(
-            functools.partial(hash_panorama, config=config), todo, desc="split", unit="pano"
+            functools.partial(sign_panorama, config=config), todo, desc="split", unit="pano"
         )
     }
-    rows = [previous.get(item.pano_id) or hashed[item.pano_id] for item in items]
+    rows = [previous.get(item.pano_id) or signed[item.pano_id] for item in items]
     sides = assign_split(
         [row["pano_id"] for row in rows],
-        [None if row["phash"] is None else int(row["phash"], 16) for row in rows],
+        [None if row["signature"] is None else int(row["signature"], 16) for row in rows],
         config.seed,
         config.split.heldout_fraction,
         config.split.near_duplicate_bits,
@@ -162,7 +190,7 @@ def split(ctx: Context) -> dict:
         "panoramas": len(rows),
         "heldout": sum(row["split"] == HELDOUT for row in rows),
         "near_duplicates": len(groups) - len(set(groups)),
-        "unhashed": sum(row["phash"] is None for row in rows),
+        "unsigned": sum(row["signature"] is None for row in rows),
     }
 
 
