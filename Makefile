@@ -12,10 +12,13 @@ PANO_DIR := $(if $(PANOS),$(PANOS),$(OUT)/panoramas)
 
 .PHONY: install test lint shards bench schemas clean
 
-# One stamp per set of extras: `make shards` needs no test or bench dependencies.
+# One stamp per set of extras: `make shards` needs no test or bench dependencies. The extras
+# that need torch get the CPU build first, so that the range in pyproject.toml adds nothing.
+TORCH ?= torch==2.13.0
 $(VENV)/.installed-%: pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
+	$(if $(filter test puffin,$*),$(BIN)/pip install --quiet '$(TORCH)')
 	$(BIN)/pip install --quiet -e '.[$*]'
 	touch $@
 

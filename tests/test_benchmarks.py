@@ -18,9 +18,10 @@ from puffin4m.engine.config import PipelineConfig, RenderConfig, SplitConfig
 from puffin4m.engine.layout import Layout
 from puffin4m.engine.stage import Inputs
 from puffin4m.geometry.camera import Camera
-from puffin4m.geometry.perspective_fields import camera_map
+from puffin4m.geometry.perspective_fields import perspective_field
 from puffin4m.geometry.terms import load_vocabulary
 from puffin4m.imaging.panorama_io import mask_path_for, write_image
+from puffin4m.outputs import puffin
 from puffin4m.pipeline import run_stage
 from puffin4m.text import formats
 
@@ -130,6 +131,7 @@ def test_und_fills_every_cell_from_heldout_panoramas_only(out, und):
         assert tuple(terms.values()) == cells[sample["cell"]]
         assert (und / "images" / row["fname"]).is_file()
     assert sorted(p.name for p in (und / "images").iterdir()) == [r["fname"] for r in rows]
+    assert (und / "images.csv").read_bytes() == (und / "cameras.csv").read_bytes()
 
 
 def test_no_benchmark_panorama_or_near_duplicate_is_trained_on(out, und):
@@ -158,14 +160,18 @@ def test_building_twice_gives_identical_bytes(out, und, tmp_path):
 
 
 def test_gen_names_sort_alike_and_carry_the_camera(out, tmp_path):
+    import torch
+
     dest = tmp_path / "gen"
     summary = build.build(out, dest, "gen", 65, CONFIG)
     assert summary["written"] == 65 and summary["shortfall"] == 0
-    rows = read_csv(dest / "cameras.csv")
+    rows, images = read_csv(dest / "cameras.csv"), read_csv(dest / "images.csv")
     stems = [Path(r["fname"]).stem for r in rows]
+    assert [r["fname"] for r in rows] == [s + ".png" for s in stems]  # what generation writes
+    assert [r["fname"] for r in images] == [s + ".jpg" for s in stems]  # what images/ holds
     for folder, suffix in (
         ("caption/caption_src", ".json"),
-        ("camera", ".npy"),
+        ("camera", ".pt"),
         ("images", ".jpg"),
     ):
         assert sorted(p.name for p in (dest / folder).iterdir()) == [s + suffix for s in stems]
@@ -174,10 +180,24 @@ def test_gen_names_sort_alike_and_carry_the_camera(out, tmp_path):
         document = json.loads((dest / "caption" / "caption_src" / f"{stem}.json").read_text())
         assert document["caption"] == formats.camera_sentence(*angles)
         assert document["caption_absent"] is True
+        field = torch.load(dest / "camera" / f"{stem}.pt")
+        assert field.dtype == torch.float32
         np.testing.assert_array_equal(
-            np.load(dest / "camera" / f"{stem}.npy"),
-            camera_map(*angles, int(row["width"]), int(row["height"])),
+            field.numpy(),
+            perspective_field(*angles, int(row["width"]), int(row["height"])).astype(np.float32),
         )
+
+
+def test_gen_without_torch_stops_before_writing_and_names_the_extra(out, tmp_path, monkeypatch):
+    real_find_spec = puffin.importlib.util.find_spec
+    monkeypatch.setattr(
+        puffin.importlib.util,
+        "find_spec",
+        lambda name, *a: None if name == "torch" else real_find_spec(name, *a),
+    )
+    with pytest.raises(puffin.MissingTorch, match=r"pip install 'puffin4m\[puffin\]'"):
+        build.build(out, tmp_path / "gen", "gen", 10, CONFIG)
+    assert not (tmp_path / "gen").exists()
 
 
 def test_gen_uses_a_caption_of_an_overlapping_rendered_view(out, tmp_path):

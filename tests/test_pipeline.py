@@ -264,6 +264,30 @@ def test_retry_failed_redoes_only_chunks_with_failures(tmp_path, pano_dir, confi
     assert tree_bytes(out) == tree_bytes(reference)
 
 
+def test_export_without_torch_stops_in_one_line_naming_the_extra(tmp_path, reference):
+    no_torch = "import sys; sys.modules['torch'] = None; from puffin4m.cli import main; main()"
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            no_torch,
+            "export",
+            "--layout",
+            "puffin",
+            str(reference),
+            str(tmp_path / "puffin"),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode != 0
+    assert result.stderr.strip().splitlines() == [
+        "Error: export --layout puffin needs torch for Puffin's .pt camera maps: "
+        "pip install 'puffin4m[puffin]'"
+    ]
+    assert not (tmp_path / "puffin").exists()
+
+
 def test_export_puffin_layout(tmp_path, reference):
     result = cli("export", "--layout", "puffin", reference, tmp_path / "puffin")
     assert result.returncode == 0, result.stderr
@@ -274,10 +298,8 @@ def test_export_puffin_layout(tmp_path, reference):
     assert caption["caption"].startswith("The camera parameters (roll, pitch, and field-of-view)")
     assert (tmp_path / "puffin" / "local_folder" / first["image"]).stat().st_size > 0
     camera_file = tmp_path / "puffin" / "cam_folder" / first["camera"]
-    if camera_file.suffix == ".pt":
-        import torch
+    import torch
 
-        field = torch.load(camera_file).numpy()
-    else:
-        field = np.load(camera_file)
-    assert field.shape == (3, 64, 96) and np.abs(field[:2]).max() <= 1.0 + 1e-6
+    field = torch.load(camera_file)
+    assert camera_file.suffix == ".pt" and field.dtype == torch.float32
+    assert field.shape == (3, 64, 96) and np.abs(field[:2].numpy()).max() <= 1.0 + 1e-6

@@ -8,14 +8,25 @@ within the scene in turn); a view with too many missing pixels, or a panorama th
 decode, passes the sample on to the next panorama in that order. What no panorama can fill is
 reported per cell as the shortfall.
 
-Layout of DEST (it appears whole, atomically; a build is a pure function of OUT and the seed):
-  images/<stem>.jpg               the crops (Gen: the reference views, e.g. for FID)
-  cameras.csv                     fname, roll, pitch, vfov, width, height (radians)
+Layout of DEST (it appears whole, atomically; a build is a pure function of OUT and the seed),
+as the released evaluation scripts of Puffin and GeoCalib read it:
+  images/<stem>.jpg               the crops (Gen: the reference views, e.g. for FID); nothing
+                                  else, as Puffin's understanding script reads every file there
+  images.csv                      fname (<stem>.jpg, in images/), roll, pitch, vfov, width,
+                                  height (radians): what GeoCalib's benchmark scripts read
+  cameras.csv                     the same columns; Und: the same rows as images.csv, read by
+                                  Puffin's scorer; Gen: fname <stem>.png, the files Puffin's
+                                  generation script writes, which its scorer reads from there
   caption/caption_src/<stem>.json Gen only: {"caption": ..., "caption_absent": ..., ...}:
                                   the caption of the panorama's captioned view nearest in
                                   direction (if inside the view), then the camera sentence
-  camera/<stem>.npy               Gen only: the camera map (puffin4m.geometry.perspective_fields)
+  camera/<stem>.pt                Gen only: the camera map as Puffin's generation script loads
+                                  it: a float32 (3, h, w) torch tensor (up_x, up_y, latitude) in
+                                  radians, unscaled (the script divides by pi/2); needs torch,
+                                  the `puffin` extra
   benchmark.json                  cells requested and filled, shortfall, failures, provenance
+Puffin's generation script pairs caption_src/*.json and camera/*.pt by sorted name: the stems
+are zero-padded numbers, so both sort alike.
 """
 
 from __future__ import annotations
@@ -36,14 +47,16 @@ from puffin4m.engine.atomic import atomic_directory
 from puffin4m.engine.config import PipelineConfig
 from puffin4m.engine.layout import Layout
 from puffin4m.geometry.camera import Camera
-from puffin4m.geometry.perspective_fields import camera_map
+from puffin4m.geometry.perspective_fields import perspective_field
 from puffin4m.geometry.terms import PARAMETERS, Vocabulary, load_vocabulary
 from puffin4m.imaging.panorama_io import PanoramaError, encode_jpeg, read_panorama
 from puffin4m.imaging.renderer import render_views
+from puffin4m.outputs.puffin import require_torch, tensor_file
 from puffin4m.stages import render as render_stage
 from puffin4m.text import formats
 
 CAMERA_COLUMNS = ("fname", "roll", "pitch", "vfov", "width", "height")
+GENERATED_SUFFIX = ".png"  # what Puffin's generation script saves each generated image as
 DEFAULT_COUNTS = {"und": 1000, "gen": 650}  # the paper's benchmark sizes
 TITLES = {"und": "Puffin-Und", "gen": "Puffin-Gen"}
 MAX_ATTEMPTS = 8  # panoramas tried per sample before it counts as shortfall
@@ -281,25 +294,26 @@ def _write_generation_inputs(
     (folder / "caption" / "caption_src" / f"{sample.stem}.json").write_text(
         json.dumps(document, indent=2) + "\n"
     )
-    np.save(
-        folder / "camera" / f"{sample.stem}.npy",
-        camera_map(camera.roll, camera.pitch, camera.vfov, camera.width, camera.height),
-    )
+    field = perspective_field(camera.roll, camera.pitch, camera.vfov, camera.width, camera.height)
+    (folder / "camera" / f"{sample.stem}.pt").write_bytes(tensor_file(field))
     return document["caption_source"]
 
 
-def _write_cameras_csv(path: Path, samples: list[Sample]) -> None:
+def _write_cameras_csv(path: Path, samples: list[Sample], suffix: str) -> None:
+    """fname (<stem><suffix>) and camera of every sample, radians."""
     with open(path, "w", newline="") as handle:
         writer = csv.writer(handle)
         writer.writerow(CAMERA_COLUMNS)
         for sample in samples:
             c = sample.camera
-            writer.writerow([f"{sample.stem}.jpg", c.roll, c.pitch, c.vfov, c.width, c.height])
+            writer.writerow([f"{sample.stem}{suffix}", c.roll, c.pitch, c.vfov, c.width, c.height])
 
 
 def build(out: str | Path, dest: str | Path, kind: str, total: int, config: PipelineConfig) -> dict:
     """Build Puffin-Und (kind 'und') or Puffin-Gen ('gen') with `total` samples into DEST."""
     out, dest = Path(out), Path(dest)
+    if kind == "gen":
+        require_torch("bench build-gen")
     settings = config.render
     vocabulary = load_vocabulary(settings.vocabulary)
     cells = term_cells(vocabulary, settings.ranges)
@@ -336,7 +350,9 @@ def build(out: str | Path, dest: str | Path, kind: str, total: int, config: Pipe
             else ({}, ["no held-out panoramas: raise split.heldout_fraction"])
         )
         written = [s for s in samples if s.stem in placed]
-        _write_cameras_csv(folder / "cameras.csv", written)
+        _write_cameras_csv(folder / "images.csv", written, ".jpg")
+        generated = GENERATED_SUFFIX if kind == "gen" else ".jpg"
+        _write_cameras_csv(folder / "cameras.csv", written, generated)
         report = {
             "benchmark": TITLES[kind],
             "seed": config.seed,

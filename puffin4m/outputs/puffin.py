@@ -3,14 +3,16 @@
 DEST/summary.json lists {"image", "annotation", "camera"} per view; images in local_folder/,
 captions in cap_folder/<view>.json as {"caption": caption + camera sentence} (the camera sentence
 alone when no model captioned the view), thinking text in cap_folder_cot/<view>.json when the
-reasoning pass ran, and camera maps in cam_folder/: Perspective Fields unscaled (Puffin's loader
-divides by pi/2 itself), as torch .pt files when torch is installed, else .npy (said in the
-summary of the export).
+reasoning pass ran, and camera maps in cam_folder/<view>.pt: Perspective Fields as float32
+(3, h, w) torch tensors in radians, unscaled (Puffin's loaders divide by pi/2 themselves), which
+is what their `torch.load` reads. Writing them needs torch, the `puffin` extra
+(`pip install 'puffin4m[puffin]'`); without it nothing is written.
 """
 
 from __future__ import annotations
 
 import importlib.util
+import io
 import json
 import os
 import shutil
@@ -18,8 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from puffin4m.engine.atomic import atomic_path, write_bytes
+from puffin4m.engine.atomic import write_bytes
 from puffin4m.engine.config import ShardsConfig
+from puffin4m.engine.errors import UserError
 from puffin4m.engine.executor import Executor
 from puffin4m.geometry.perspective_fields import perspective_field
 from puffin4m.outputs import samples
@@ -27,6 +30,26 @@ from puffin4m.outputs.dataset import Dataset
 from puffin4m.text import formats
 
 LAYOUT_FOLDERS = ("local_folder", "cap_folder", "cap_folder_cot", "cam_folder")
+TORCH_EXTRA = "pip install 'puffin4m[puffin]'"
+
+
+class MissingTorch(UserError):
+    """torch, needed for the .pt files Puffin's code reads, is not installed."""
+
+
+def require_torch(what: str) -> None:
+    """Stop before anything is written when torch is missing, naming the extra."""
+    if importlib.util.find_spec("torch") is None:
+        raise MissingTorch(f"{what} needs torch for Puffin's .pt camera maps: {TORCH_EXTRA}")
+
+
+def tensor_file(field: np.ndarray) -> bytes:
+    """A camera map as the bytes of a torch .pt file: a float32 tensor of the same shape."""
+    import torch
+
+    buffer = io.BytesIO()
+    torch.save(torch.from_numpy(np.ascontiguousarray(field, np.float32)), buffer)
+    return buffer.getvalue()
 
 
 def _place(source: Path, target: Path) -> None:
@@ -36,18 +59,6 @@ def _place(source: Path, target: Path) -> None:
         os.link(source, target)
     except OSError:
         shutil.copyfile(source, target)
-
-
-def _save_map(path: Path, field: np.ndarray, use_torch: bool) -> None:
-    with atomic_path(path) as tmp:
-        if use_torch:
-            import torch
-
-            with open(tmp, "wb") as handle:
-                torch.save(torch.from_numpy(field.astype(np.float32)), handle)
-        else:
-            with open(tmp, "wb") as handle:
-                np.save(handle, field.astype(np.float32))
 
 
 def caption_texts(row: dict, captions: dict | None) -> tuple[str, str | None]:
@@ -65,8 +76,7 @@ def caption_texts(row: dict, captions: dict | None) -> tuple[str, str | None]:
 
 def export_puffin(dataset: Dataset, dest: Path) -> dict:
     """Write the Puffin layout of every training single view of the dataset into DEST."""
-    use_torch = importlib.util.find_spec("torch") is not None
-    suffix = ".pt" if use_torch else ".npy"
+    require_torch("export --layout puffin")
     for name in LAYOUT_FOLDERS:
         (dest / name).mkdir(parents=True, exist_ok=True)
     records, thinking_count = [], 0
@@ -85,15 +95,15 @@ def export_puffin(dataset: Dataset, dest: Path) -> dict:
         field = perspective_field(
             row["roll"], row["pitch"], row["vfov"], row["width"], row["height"]
         )
-        _save_map(dest / "cam_folder" / f"{view}{suffix}", field, use_torch)
+        write_bytes(dest / "cam_folder" / f"{view}.pt", tensor_file(field))
         records.append(
-            {"image": f"{view}.jpg", "annotation": f"{view}.json", "camera": f"{view}{suffix}"}
+            {"image": f"{view}.jpg", "annotation": f"{view}.json", "camera": f"{view}.pt"}
         )
     write_bytes(dest / "summary.json", json.dumps(records, indent=1).encode())
     return {
         "views": len(records),
         "thinking": thinking_count,
-        "camera_maps": "torch .pt" if use_torch else ".npy (torch is not installed)",
+        "camera_maps": "float32 .pt, radians, unscaled",
     }
 
 
