@@ -134,6 +134,7 @@ def test_jsonl_failures_are_counted_with_reasons(tmp_path, cameras_csv):
         ),
         json.dumps({"fname": "c.jpg", "output_text": "<answer>0.0, 0.0, 1.5</answer>"}),
         json.dumps({"output_text": "<answer>0.0, 0.0, 1.5</answer>"}),
+        json.dumps({"id": "", "output_text": "<answer>0.0, 0.0, 1.5</answer>"}),
         "{not json",
         json.dumps({"id": "zzz.jpg", "output_text": "<answer>0, 0, 1</answer>"}),
     ]
@@ -150,9 +151,10 @@ def test_jsonl_failures_are_counted_with_reasons(tmp_path, cameras_csv):
     }
     assert report["parameters"]["roll"]["mean_deg"] == pytest.approx(0.0)
     assert report["parameters"]["roll"]["auc"]["10"] == pytest.approx(0.25)  # 1 of 4, not 4 of 4
-    assert len(report["unmatched_predictions"]) == 3  # zzz, the line without id, the bad JSON
+    assert len(report["unmatched_predictions"]) == 4  # zzz, two lines without id, the bad JSON
     table = evaluate.markdown(report)
     assert "1 of 4 images scored, 3 failed" in table and "| roll | 0.00 | 0.00 |" in table
+    assert "Mode: strict: every image of the benchmark counts" in table
 
 
 def test_gen_scores_fields_from_cameras_and_from_maps(tmp_path, cameras_csv):

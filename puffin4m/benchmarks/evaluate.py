@@ -165,7 +165,7 @@ def _text_predictions(path: Path, found: Predictions) -> None:
         name = next(
             (record.get(k) for k in ID_KEYS if isinstance(record, dict) and k in record), None
         )
-        if not isinstance(name, str):
+        if not isinstance(name, str) or not name.strip():
             found.unreadable.append(f"{where}: no {' or '.join(ID_KEYS)}")
             continue
         answer = next((record[k] for k in TEXT_KEYS if isinstance(record.get(k), str)), None)
@@ -225,6 +225,10 @@ def _field_errors(truth: TrueCamera, prediction: Prediction) -> dict | str:
 
 
 FIELD_ERRORS = ("up_mean", "up_median", "latitude_mean", "latitude_median")
+STRICT_MODE = (
+    "strict: every image of the benchmark counts; a missing, unparseable or duplicated "
+    "prediction is a failure, a miss at every AUC threshold"
+)
 
 
 def score(truth: dict[str, TrueCamera], found: Predictions, with_fields: bool = False) -> Scores:
@@ -276,6 +280,7 @@ def summarize(
     min_error = metrics.GEOCALIB_MIN_ERROR_DEG if clipped else None
     report = {
         "benchmark": benchmark,
+        "mode": STRICT_MODE,
         "images": len(scores.keys),
         "scored": len(scores.keys) - len(scores.failures),
         "failed": len(scores.failures),
@@ -330,6 +335,8 @@ def markdown(report: dict) -> str:
     lines = [
         f"## {report['benchmark']}: {report['scored']} of {report['images']} images scored, "
         f"{report['failed']} failed",
+        "",
+        f"Mode: {report['mode']}.",
         "",
         f"AUC: {report['auc']['method']}.",
         "",

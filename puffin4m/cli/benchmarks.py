@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from puffin4m.benchmarks import build, evaluate
+from puffin4m.benchmarks import build, evaluate, puffin_compat
 from puffin4m.cli.app import echo_json, main
 from puffin4m.cli.options import config_option, out_and_dest
 from puffin4m.engine.errors import BadArguments
@@ -97,7 +97,19 @@ def _eval_command(kind: str, images_help: str):
         show_default=True,
         help="Images drawn with their true and predicted horizons (with --out).",
     )
-    def command(gt, pred, unclipped, as_json, out, images, horizons):
+    def command(gt, pred, unclipped, as_json, out, images, horizons, compat="strict"):
+        if compat == "puffin":
+            if unclipped or out is not None or images is not None:
+                raise BadArguments(
+                    "--compat puffin scores as Puffin's scorer does: "
+                    "without --unclipped, --out or --images"
+                )
+            try:
+                report = puffin_compat.score(gt, pred, build.TITLES[kind])
+            except (ValueError, json.JSONDecodeError) as error:
+                raise BadArguments(str(error)) from error
+            click.echo(json.dumps(report, indent=2) if as_json else puffin_compat.markdown(report))
+            return
         try:
             truth = evaluate.read_cameras_csv(gt)
             found = evaluate.read_predictions(pred)
@@ -111,6 +123,16 @@ def _eval_command(kind: str, images_help: str):
             evaluate.write_report(out, report, scores, images, horizons)
         click.echo(json.dumps(report, indent=2) if as_json else evaluate.markdown(report))
 
+    if kind == "und":
+        command = click.option(
+            "--compat",
+            type=click.Choice(["strict", "puffin"]),
+            default="strict",
+            show_default=True,
+            help="strict: every image counts, failed answers are misses; puffin: as Puffin's "
+            "released scorer (unparseable answers become its default camera, images without a "
+            "record are left out), for numbers comparable with its tables.",
+        )(command)
     return command
 
 
