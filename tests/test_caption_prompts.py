@@ -1,6 +1,7 @@
 """Prompt templates (prompts/*.j2) and the training texts made from them."""
 
 import math
+from pathlib import Path
 
 import pytest
 
@@ -35,6 +36,66 @@ EXPECTED = {
     "aesthetic_subject_emphasis",
     "aesthetic_compositional_balance",
     "aesthetic_spatial_harmonisation",
+    "chat_generation",
+    "chat_understanding",
+    "chat_cross_view_generation",
+    "chat_text",
+}
+REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "reference"
+
+# Every prompt the paper gives, word for word (its "Prompt Design" paragraph and its appendix
+# paragraph on prompt templates, where "\n" is a line break).
+PAPER = {
+    "caption": "Describe this image in 3-4 sentences",
+    "distill": "Here is a detailed image description: <caption>. Rewrite it into a much shorter, "
+    "vivid, and visually rich sentence (one or two sentences) that captures only the "
+    "most essential elements and atmosphere of the scene. Ensure the description is "
+    "concise, clear, and optimized for use with a text-to-image generation model",
+    "understanding": "Describe the image in detail. Then reason its spatial distribution and "
+    "estimate its camera parameters (roll, pitch, and field-of-view)",
+    "understanding_thinking": "Reason the spatial distribution of this image in a thinking mode, "
+    "and then estimate its camera parameters (roll, pitch, and "
+    "field-of-view)",
+    "reasoning_merge": "Given a scene description and corresponding camera parameters, merge "
+    "them into a coherent prompt and generate an accurate visualization that "
+    "highlights visual cues for spatial reasoning",
+    "spatial_imagination": "Given the initial view and the camera parameters of the target view "
+    "with the deviation yaw angle, how would you describe the target "
+    "image to build a replica of the scene?",
+    "photographic_guidance": "Estimate the camera parameters (roll, pitch, and field-of-view) of "
+    "this image. And then predict the deviation camera yaw angle and "
+    "pitch angle of the target view with high photographic aesthetics.",
+    "chat_generation": "User: Generate an image: <caption>\n Assistant:",
+    "chat_understanding": "User: <image><question>\n Assistant:",
+    "chat_cross_view_generation": "User: Generate a target image given an initial view: "
+    "<image><caption>\n Assistant:",
+    "chat_text": "User: <caption><question>\n Assistant:",
+}
+# each template rendered with the paper's placeholders: the paper's words, plus (where noted)
+# the final period Puffin's released code gives a question and the text around a question
+RENDERED = {
+    "caption": ({}, PAPER["caption"]),
+    "distill": ({"caption": "<caption>"}, PAPER["distill"]),
+    "understanding": ({}, PAPER["understanding"] + "."),
+    "understanding_thinking": ({}, PAPER["understanding_thinking"] + "."),
+    "reasoning_merge": (
+        {"description": "<description>", "camera": "<camera>"},
+        f"<description> <camera> {PAPER['reasoning_merge']}.",
+    ),
+    "spatial_imagination": ({"camera": "<camera>"}, f"{PAPER['spatial_imagination']} <camera>"),
+    "photographic_guidance": ({}, PAPER["photographic_guidance"]),
+    "chat_generation": ({"prompt": "<caption>"}, PAPER["chat_generation"]),
+    "chat_understanding": ({"prompt": "<question>"}, PAPER["chat_understanding"]),
+    "chat_cross_view_generation": ({"prompt": "<caption>"}, PAPER["chat_cross_view_generation"]),
+    "chat_text": ({"prompt": "<caption><question>"}, PAPER["chat_text"]),
+}
+RELEASE = {"generation", "cross_view_generation"}  # formats of Puffin's released code
+OWN = {
+    "reasoning",
+    "aesthetic_viewpoint_creativity",
+    "aesthetic_subject_emphasis",
+    "aesthetic_compositional_balance",
+    "aesthetic_spatial_harmonisation",
 }
 
 
@@ -43,10 +104,32 @@ def test_every_prompt_has_a_template_that_says_where_its_wording_comes_from():
     for name in EXPECTED:
         source = load_prompt(name).source
         assert source.startswith("{#-") and "Variables:" in source, name
+    assert {n for n in EXPECTED if load_prompt(n).wording == "paper"} == set(PAPER)
+    assert {n for n in EXPECTED if load_prompt(n).wording == "release"} == RELEASE
+    assert {n for n in EXPECTED if load_prompt(n).wording == "own"} == OWN
 
 
-def test_the_caption_prompt_is_the_papers():
-    assert load_prompt("caption").render() == "Describe this image in 3-4 sentences."
+@pytest.mark.parametrize("name", sorted(RENDERED))
+def test_every_paper_wording_is_used_word_for_word(name):
+    variables, expected = RENDERED[name]
+    assert load_prompt(name).render(**variables) == expected
+
+
+@pytest.mark.skipif(not REFERENCE.is_dir(), reason="the paper's LaTeX is not here")
+def test_the_pinned_wordings_are_the_papers():
+    latex = " ".join(p.read_text() for p in REFERENCE.glob("*.txt"))
+    latex = " ".join(latex.replace("\\textbackslash n", "\0").split()).replace("\0", "\n")
+    for name, words in PAPER.items():
+        assert words in latex, name
+
+
+def test_a_template_that_does_not_say_where_its_wording_comes_from_is_refused(
+    tmp_path, monkeypatch
+):
+    (tmp_path / "caption.j2").write_text("{#- A caption prompt. Variables: none. -#}\nDescribe.")
+    monkeypatch.setenv(PROMPTS_ENV, str(tmp_path))
+    with pytest.raises(ValueError, match="Wording: "):
+        load_prompt("caption")
 
 
 def test_reasoning_prompt_lists_the_terms_in_order():
@@ -67,7 +150,7 @@ def test_rendering_demands_exactly_the_templates_variables():
 
 
 def test_the_hash_versions_the_template_text(tmp_path, monkeypatch):
-    (tmp_path / "caption.j2").write_text("Describe this image.")
+    (tmp_path / "caption.j2").write_text("{#- Wording: puffin4m's own. -#}\nDescribe this image.")
     monkeypatch.setenv(PROMPTS_ENV, str(tmp_path))
     changed = load_prompt("caption")
     monkeypatch.delenv(PROMPTS_ENV)
@@ -88,9 +171,28 @@ def test_single_view_texts_with_all_captions():
         pytest.approx((R(10), R(20), R(60)), abs=5e-5),
     )
     merge = found["reasoning_merge"]
-    assert merge.prompt.endswith(f"spatial reasoning. A hall. {CAMERA}")
+    assert merge.prompt.startswith(f"A hall. {CAMERA} Given a scene description")
     assert merge.answer == "The horizon tilts." and merge.missing == ()
     assert all(t.template_hash == load_prompt(t.template).hash for t in found.values())
+    assert all(t.chat_template_hash == load_prompt(t.chat_template).hash for t in found.values())
+
+
+def test_each_text_is_given_in_the_papers_chat_template():
+    found = single_view_texts(LABEL, {"distill": "A hall.", "reasoning": "The horizon tilts."})
+    assert found["generation"].chat == f"User: Generate an image: A hall. {CAMERA}\n Assistant:"
+    assert found["understanding"].chat == (
+        f"User: <image>{found['understanding'].prompt}\n Assistant:"
+    )
+    assert found["reasoning_merge"].chat == f"User: {found['reasoning_merge'].prompt}\n Assistant:"
+    cross = cross_view_texts(dict(LABEL, yaw=0.0), LABEL, {"caption": "A door."})
+    assert cross["world_exploration"].chat == (
+        "User: Generate a target image given an initial view: <image>"
+        f"{cross['world_exploration'].prompt}\n Assistant:"
+    )
+    assert cross["spatial_imagination"].chat.startswith("User: <image>Given the initial view")
+    (guidance,) = photography_texts(LABEL, LABEL).values()
+    assert guidance.chat == f"User: <image>{guidance.prompt}\n Assistant:"
+    assert single_view_texts(LABEL, {})["generation"].chat is None
 
 
 def test_without_captions_nothing_is_invented():

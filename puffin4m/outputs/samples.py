@@ -11,6 +11,7 @@ import dataclasses
 import math
 
 from puffin4m.text import formats, tasks
+from puffin4m.text.prompts import load_prompt
 
 CAPTION_FIELDS = ("caption", "distill", "reasoning")  # the caption stage's passes
 
@@ -108,6 +109,23 @@ def single_view(row: dict, panorama: dict, captions: dict | None = None) -> dict
     }
 
 
+def _guidance_task(row: dict) -> dict:
+    """The photographic-guidance task of an aesthetic label row, in the layout of task_block."""
+    chat, chat_template, chat_hash = tasks.chat_text("photographic_guidance", row["prompt"])
+    return {
+        "prompt": row["prompt"],
+        "answer": row["answer"],
+        "template": row["template"],
+        "template_hash": row["template_hash"],
+        "chat": chat,
+        "chat_template": chat_template,
+        "chat_template_hash": chat_hash,
+        "wording": load_prompt(row["template"]).wording,
+        "sources": [],
+        "missing": [],
+    }
+
+
 def photography(row: dict, panorama: dict, captions: dict | None = None) -> dict:
     """The json of a photographic-guidance sample (jpg: the initial view, best.jpg: the view
     the scorer preferred): the initial camera, the pitch and yaw turn to the best view, and the
@@ -129,14 +147,5 @@ def photography(row: dict, panorama: dict, captions: dict | None = None) -> dict
             "thinking_answer": None,
         },
         "captions": caption_block(captions),
-        "tasks": {
-            "photographic_guidance": {
-                "prompt": row["prompt"],
-                "answer": row["answer"],
-                "template": row["template"],
-                "template_hash": row["template_hash"],
-                "sources": [],
-                "missing": [],
-            }
-        },
+        "tasks": {"photographic_guidance": _guidance_task(row)},
     }

@@ -5,12 +5,17 @@ variable `PUFFIN4M_PROMPTS`, or an explicit folder, points elsewhere, e.g. to tr
 without editing the package. Each template is versioned by the SHA-256
 of its file text (`Prompt.hash`, 12 hex digits), stored with every output made from it, so a
 change of wording is visible in the data and never mixes silently with the old one.
+
+Every template's leading comment says where its wording comes from, as `Wording: paper` (the
+paper gives it word for word), `Wording: Puffin's release` (Puffin's released code) or
+`Wording: puffin4m's own` (neither gives it): `Prompt.wording` is "paper", "release" or "own".
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+import re
 from dataclasses import dataclass
 from functools import cache
 from importlib import resources
@@ -24,6 +29,8 @@ from puffin4m.engine.errors import MissingInput
 PROMPTS_ENV = "PUFFIN4M_PROMPTS"
 DEFAULT_DIR = Path(str(resources.files("puffin4m") / "prompts"))
 SUFFIX = ".j2"
+WORDINGS = {"paper": "paper", "Puffin's release": "release", "puffin4m's own": "own"}
+_WORDING = re.compile(r"Wording:\s+(" + "|".join(WORDINGS) + ")")
 
 _ENVIRONMENT = jinja2.Environment(
     undefined=jinja2.StrictUndefined, autoescape=False, trim_blocks=True, lstrip_blocks=True
@@ -32,13 +39,15 @@ _ENVIRONMENT = jinja2.Environment(
 
 @dataclass(frozen=True)
 class Prompt:
-    """A loaded template: its name, source text, version hash and the variables it uses."""
+    """A loaded template: its name, source text, version hash, the variables it uses and where
+    its wording comes from (paper, release or own)."""
 
     name: str
     source: str
     hash: str
     variables: frozenset[str]
     template: jinja2.Template
+    wording: str
 
     def render(self, **values) -> str:
         """The prompt text; every variable must be given, and only those."""
@@ -78,8 +87,21 @@ def _load(name: str, folder: Path) -> Prompt:
     if not path.is_file():
         raise FileNotFoundError(f"no prompt template {path}; templates: {prompt_names(folder)}")
     source = path.read_text(encoding="utf-8")
+    wording = _WORDING.search(source)
+    if wording is None:
+        raise ValueError(
+            f"{path}: its comment must say where the wording comes from "
+            f"('Wording: ' and one of {sorted(WORDINGS)})"
+        )
     variables = frozenset(meta.find_undeclared_variables(_ENVIRONMENT.parse(source)))
-    return Prompt(name, source, text_hash(source), variables, _ENVIRONMENT.from_string(source))
+    return Prompt(
+        name,
+        source,
+        text_hash(source),
+        variables,
+        _ENVIRONMENT.from_string(source),
+        WORDINGS[wording.group(1)],
+    )
 
 
 def prompt_names(directory: str | Path | None = None) -> list[str]:

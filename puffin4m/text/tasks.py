@@ -16,6 +16,16 @@ view does not have is None, and its task names the missing pass: nothing is inve
 | photographic_guidance  | initial view | photographic_guidance.j2                 | camera + yaw/pitch turn |
 
 The description is the distilled caption, or the caption when no distilled one exists.
+
+Each text also comes in the paper's chat template (`chat`: the whole instruction a training
+loader tokenizes before the answer; `<image>` stands for the image's tokens):
+
+| chat template              | the paper's form                                     | tasks                   |
+|----------------------------|------------------------------------------------------|-------------------------|
+| chat_generation            | `User: Generate an image: <caption>\n Assistant:`    | generation              |
+| chat_understanding         | `User: <image><question>\n Assistant:`               | understanding (both modes), spatial_imagination, photographic_guidance |
+| chat_cross_view_generation | `User: Generate a target image given an initial view: <image><caption>\n Assistant:` | world_exploration |
+| chat_text                  | `User: <caption><question>\n Assistant:`             | reasoning_merge         |
 """
 
 from __future__ import annotations
@@ -28,20 +38,35 @@ from puffin4m.text import formats
 from puffin4m.text.prompts import load_prompt
 
 DESCRIPTION_PASSES = ("distill", "caption")  # first found is the scene description
+CHAT_TEMPLATES = {
+    "generation": "chat_generation",
+    "understanding": "chat_understanding",
+    "understanding_thinking": "chat_understanding",
+    "reasoning_merge": "chat_text",
+    "world_exploration": "chat_cross_view_generation",
+    "spatial_imagination": "chat_understanding",
+    "photographic_guidance": "chat_understanding",
+}
 
 
 @dataclass(frozen=True)
 class TaskText:
-    """A task's prompt and answer for one sample, with the template they came from.
+    """A task's prompt and answer for one sample, with the templates they came from.
 
-    `answer` is None when the task's answer is an image, or when a caption it needs is
-    missing; `missing` names the caption passes whose absence left a text None, and `sources`
-    the caption passes it was made from."""
+    `chat` is the prompt in the paper's chat template (None with the prompt); `answer` is None
+    when the task's answer is an image, or when a caption it needs is missing; `missing` names
+    the caption passes whose absence left a text None, and `sources` the caption passes it was
+    made from; `wording` says where the prompt template's words come from (paper, release,
+    own)."""
 
     prompt: str | None
     answer: str | None
     template: str
     template_hash: str
+    chat: str | None
+    chat_template: str
+    chat_template_hash: str
+    wording: str
     sources: tuple[str, ...] = ()
     missing: tuple[str, ...] = ()
 
@@ -67,7 +92,17 @@ def _cross_view(initial: Mapping, target: Mapping) -> str:
     )
 
 
+def chat_text(
+    task: str, prompt_text: str | None, prompts: str | Path | None = None
+) -> tuple[str | None, str, str]:
+    """(the prompt in the task's chat template or None, chat template name, its hash)."""
+    chat = load_prompt(CHAT_TEMPLATES[task], prompts)
+    rendered = None if prompt_text is None else chat.render(prompt=prompt_text)
+    return rendered, chat.name, chat.hash
+
+
 def _task(
+    task: str,
     template: str,
     variables: Mapping | None,
     answer: str | None,
@@ -75,10 +110,19 @@ def _task(
     missing=(),
     prompts: str | Path | None = None,
 ) -> TaskText:
-    """Render a template (None variables: its input is missing, no prompt)."""
+    """Render a task's template (None variables: its input is missing, no prompt)."""
     prompt = load_prompt(template, prompts)
     text = None if variables is None else prompt.render(**variables)
-    return TaskText(text, answer, template, prompt.hash, tuple(sources), tuple(missing))
+    return TaskText(
+        text,
+        answer,
+        template,
+        prompt.hash,
+        *chat_text(task, text, prompts),
+        prompt.wording,
+        tuple(sources),
+        tuple(missing),
+    )
 
 
 def single_view_texts(
@@ -98,8 +142,11 @@ def single_view_texts(
         else None
     )
     return {
-        "generation": _task("generation", with_scene, None, scene_source, no_scene, prompts),
+        "generation": _task(
+            "generation", "generation", with_scene, None, scene_source, no_scene, prompts
+        ),
         "understanding": _task(
+            "understanding",
             "understanding",
             {},
             f"{scene} {camera}" if scene else None,
@@ -109,6 +156,7 @@ def single_view_texts(
         ),
         "understanding_thinking": _task(
             "understanding_thinking",
+            "understanding_thinking",
             {},
             thinking,
             ("reasoning",) if reasoning else (),
@@ -116,6 +164,7 @@ def single_view_texts(
             prompts,
         ),
         "reasoning_merge": _task(
+            "reasoning_merge",
             "reasoning_merge",
             with_scene if merged else None,
             reasoning if merged else None,
@@ -139,6 +188,7 @@ def cross_view_texts(
     no_scene = () if scene else ("caption",)
     return {
         "world_exploration": _task(
+            "world_exploration",
             "cross_view_generation",
             {"description": scene, "camera": camera},
             None,
@@ -147,7 +197,13 @@ def cross_view_texts(
             prompts,
         ),
         "spatial_imagination": _task(
-            "spatial_imagination", {"camera": camera}, scene, scene_source, no_scene, prompts
+            "spatial_imagination",
+            "spatial_imagination",
+            {"camera": camera},
+            scene,
+            scene_source,
+            no_scene,
+            prompts,
         ),
     }
 
@@ -163,4 +219,8 @@ def photography_texts(
         yaw_change=formats.yaw_offset(initial["yaw"], best["yaw"]),
         pitch_change=best["pitch"] - initial["pitch"],
     )
-    return {"photographic_guidance": _task("photographic_guidance", {}, answer, prompts=prompts)}
+    return {
+        "photographic_guidance": _task(
+            "photographic_guidance", "photographic_guidance", {}, answer, prompts=prompts
+        )
+    }
