@@ -636,3 +636,11 @@ def test_the_export_loads_in_puffins_training_loaders(exported, loader):
             )
         if loader == "text2text":
             assert data["caption_cot"] == "The horizon is level."
+
+
+def test_compat_puffin_names_missing_columns(und_run, tmp_path):
+    _, predictions = und_run
+    broken = tmp_path / "cameras.csv"
+    broken.write_text("fname,roll,pitch\n0000.jpg,0.1,0.2\n")
+    with pytest.raises(ValueError, match=r"missing columns \['height', 'vfov', 'width'\]"):
+        puffin_compat.score(broken, predictions, "Puffin-Und")

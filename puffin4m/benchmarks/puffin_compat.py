@@ -64,8 +64,7 @@ def read_answers(path: str | Path) -> tuple[list[tuple[str, tuple[float, float, 
     from a CSV of fname, roll, pitch, vfov (taken as they are)."""
     path = Path(path)
     if path.suffix.lower() == ".csv":
-        with open(path, newline="") as handle:
-            rows = list(csv.DictReader(handle))
+        rows = _csv_rows(path, ("fname", *PARAMETERS))
         return [(row["fname"], tuple(float(row[k]) for k in PARAMETERS)) for row in rows], 0
     answers, defaulted = [], 0
     for number, record in enumerate(_records(path), 1):
@@ -83,17 +82,26 @@ def read_answers(path: str | Path) -> tuple[list[tuple[str, tuple[float, float, 
     return answers, defaulted
 
 
-def _truth_rows(path: str | Path) -> list[dict]:
+def _csv_rows(path: Path, columns) -> list[dict]:
+    """The rows of a CSV that has these columns (else ValueError naming the missing ones)."""
     with open(path, newline="") as handle:
-        return [
-            {
-                "fname": row["fname"],
-                **{k: float(row[k]) for k in PARAMETERS},
-                "width": float(row["width"]),
-                "height": float(row["height"]),
-            }
-            for row in csv.DictReader(handle)
-        ]
+        reader = csv.DictReader(handle)
+        missing = sorted(set(columns) - set(reader.fieldnames or []))
+        if missing:
+            raise ValueError(f"{path}: missing columns {missing}")
+        return list(reader)
+
+
+def _truth_rows(path: str | Path) -> list[dict]:
+    return [
+        {
+            "fname": row["fname"],
+            **{k: float(row[k]) for k in PARAMETERS},
+            "width": float(row["width"]),
+            "height": float(row["height"]),
+        }
+        for row in _csv_rows(Path(path), ("fname", *PARAMETERS, "width", "height"))
+    ]
 
 
 def score(
