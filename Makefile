@@ -9,6 +9,12 @@ CONFIG ?= pipelines/demo.toml
 WORKERS ?= 2
 PANOS ?=
 PANO_DIR := $(if $(PANOS),$(PANOS),$(OUT)/panoramas)
+# where the panoramas come from, stored per panorama: a CSV of file, source, license (and any
+# other columns), used when it exists (the demo's synth writes one), and/or one SOURCE and
+# LICENSE for all
+META ?= $(PANO_DIR)/metadata.csv
+SOURCE ?=
+LICENSE ?=
 
 .PHONY: install test lint shards bench schemas clean
 
@@ -37,7 +43,9 @@ shards: $(VENV)/.installed-base
 ifeq ($(PANOS),)
 	$(BIN)/puffin4m synth --out $(PANO_DIR)
 endif
-	$(BIN)/puffin4m run --pano-dir $(PANO_DIR) --out $(OUT) --config $(CONFIG) --workers $(WORKERS)
+	$(BIN)/puffin4m run --pano-dir $(PANO_DIR) --out $(OUT) --config $(CONFIG) --workers $(WORKERS) \
+		$(if $(SOURCE),--source '$(SOURCE)') $(if $(LICENSE),--license '$(LICENSE)') \
+		$$(test -f '$(META)' && echo --meta '$(META)')
 	$(BIN)/puffin4m status $(OUT) --config $(CONFIG)
 
 bench: $(VENV)/.installed-bench

@@ -15,7 +15,13 @@ from click.testing import CliRunner
 
 from puffin4m.cli import main
 from puffin4m.engine import tables
-from puffin4m.engine.config import CaptionConfig, PipelineConfig, RenderConfig, RunConfig
+from puffin4m.engine.config import (
+    AestheticConfig,
+    CaptionConfig,
+    PipelineConfig,
+    RenderConfig,
+    RunConfig,
+)
 from puffin4m.engine.layout import GUIDANCE_COLUMNS, Layout
 from puffin4m.engine.stage import AnswerSource, Inputs
 from puffin4m.geometry.terms import load_vocabulary
@@ -45,6 +51,7 @@ CONFIG = PipelineConfig(
         concurrency=8, max_attempts=2, timeout_s=5.0, backoff_s=0.01, max_backoff_s=0.05
     ),
 )
+OFFLINE = dataclasses.replace(CONFIG, aesthetic=AestheticConfig(offline=True))
 MODEL = "dry-run"
 
 
@@ -359,14 +366,23 @@ def test_the_offline_statistics_follow_their_descriptions():
     ]
 
 
+def test_without_a_model_nothing_is_labelled_unless_the_offline_scorer_is_asked_for(
+    rendered, tmp_path
+):
+    out = fresh_copy(rendered, tmp_path)
+    assert run_stage("aesthetic", out, CONFIG) == {"skipped": aesthetic.NO_MODEL}
+    assert not Layout(out).aesthetic_labels.exists()
+    assert "image statistics, not aesthetics" in aesthetic.NO_MODEL
+
+
 def test_the_offline_scorer_is_deterministic_and_named_in_every_label(rendered, tmp_path):
     out = fresh_copy(rendered, tmp_path)
-    first = run_stage("aesthetic", out, CONFIG)
+    first = run_stage("aesthetic", out, OFFLINE)
     scores, labels = read(Layout(out).aesthetic_scores), read(Layout(out).aesthetic_labels)
     assert first["groups"] == {"ok": 4} and first["scores"] == {"ok": 4 * 5 * len(CRITERIA)}
     assert {row["scorer"] for row in scores + labels} == {OFFLINE_SCORER}
     assert all(row["via"] == "offline" and 1 <= row["score"] <= 10 for row in scores)
-    run_stage("aesthetic", out, CONFIG)
+    run_stage("aesthetic", out, OFFLINE)
     assert read(Layout(out).aesthetic_scores) == scores
     assert read(Layout(out).aesthetic_labels) == labels
 
@@ -546,5 +562,6 @@ def test_end_to_end_on_the_shared_panoramas(shared_panoramas, tmp_path):
     assert summary["groups"] == {"ok": groups}
     check_labels(out, MODEL)
     assert len(Layout(out).guidance_rows()) == groups
-    assert run_stage("aesthetic", out, config)["groups"] == {"ok": groups}
+    offline = dataclasses.replace(config, aesthetic=AestheticConfig(offline=True))
+    assert run_stage("aesthetic", out, offline)["groups"] == {"ok": groups}
     check_labels(out, OFFLINE_SCORER)

@@ -81,12 +81,21 @@ def ingest(pano_dir, out, config, executor, source, license_, meta):
 @shard_option
 @retry_failed_option
 @answer_options(batch=False)
-def run(pano_dir, out, config, executor, shard, retry_failed, answers):
+@click.option("--source", help="Where the panoramas come from (stored per panorama).")
+@click.option("--license", "license_", help="Their licence, e.g. an SPDX identifier.")
+@click.option(
+    "--meta",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="CSV of per-panorama columns (source, license, scene, ...), keyed by a 'path' or "
+    "'file' column.",
+)
+def run(pano_dir, out, config, executor, shard, retry_failed, answers, source, license_, meta):
     """Every stage in order, from panoramas to shards (resumable: re-run to finish).
 
     With --endpoint and models, the caption stage runs too and the aesthetic stage asks the
     caption model; without, samples carry the camera texts and prompts with captions marked
-    absent, and the offline scorer labels the photography groups.
+    absent, and the photography groups are labelled (by the offline heuristic, which measures
+    image statistics) only when the config asks for it with [aesthetic] offline = true.
     """
     if pano_dir is None:
         raise BadArguments("run needs the folder of panoramas: --pano-dir DIR")
@@ -96,7 +105,7 @@ def run(pano_dir, out, config, executor, shard, retry_failed, answers):
         executor=executor,
         shard=shard,
         retry_failed=retry_failed,
-        inputs=Inputs(pano_dir),
+        inputs=Inputs(pano_dir, source, license_, meta),
         answers=answers if answers.given else None,
     )
     echo_json(pipeline.run(ctx))
@@ -337,6 +346,7 @@ def aesthetic(out, answers, offline, retry_failed, config, executor):
         raise BadArguments(
             "give --endpoint (or --export-batch / --import-batch) with --model, or --offline"
         )
+    config = with_section(config, "aesthetic", offline=offline or None)
     ctx = pipeline.context(
         out,
         config,

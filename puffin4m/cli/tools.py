@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 from pathlib import Path
 
 import click
@@ -38,11 +39,16 @@ def terms(roll, pitch, vfov, vocabulary):
 @click.option("--width", type=click.IntRange(min=64), default=2048, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
 def synth_command(out, width, seed):
-    """Write the embedded demo panoramas (procedural rooms and outdoor scenes)."""
+    """Write the embedded demo panoramas (procedural rooms and outdoor scenes) and their
+    metadata.csv (source, licence, scene; for --meta)."""
     panoramas = synth.demo_set(width, seed)
     for name, image in panoramas:
         write_image(out / name, image)
-    click.echo(f"{len(panoramas)} panoramas in {out}")
+    with open(out / "metadata.csv", "w", newline="") as handle:
+        writer = csv.DictWriter(handle, synth.METADATA_COLUMNS)
+        writer.writeheader()
+        writer.writerows(synth.demo_metadata([name for name, _ in panoramas]))
+    click.echo(f"{len(panoramas)} panoramas in {out}, with metadata.csv")
 
 
 @main.command()

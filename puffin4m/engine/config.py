@@ -234,6 +234,9 @@ class AestheticConfig:
     temperature: float = 0.0  # a score, not prose: the most likely answer
     max_tokens: int = 16  # "7" is one token; a longer answer is cut off and rejected
     min_criteria: int = 3
+    # without a model, the photography groups are labelled by the offline heuristic only when
+    # asked: its labels measure image statistics, not aesthetics (off: no photography shards)
+    offline: bool = False
 
     def __post_init__(self) -> None:
         if self.max_tokens < 1 or not 1 <= self.min_criteria <= 4:

@@ -607,6 +607,24 @@ def demo_tilts(seed: int = 0) -> dict[str, np.ndarray]:
     return {TILTED: camera_to_world(roll, pitch)}
 
 
+DEMO_SOURCE = "puffin4m synth (procedural scenes)"
+DEMO_LICENSE = "Apache-2.0"  # made by puffin4m's own code, under the project's licence
+METADATA_COLUMNS = ("file", "source", "license", "scene")
+
+
+def demo_metadata(names: list[str]) -> list[dict[str, str]]:
+    """The metadata CSV rows of the demo panoramas (ingest --meta): source, licence, scene."""
+    return [
+        {
+            "file": name,
+            "source": DEMO_SOURCE,
+            "license": DEMO_LICENSE,
+            "scene": "indoor" if "_room_" in name else "outdoor",
+        }
+        for name in names
+    ]
+
+
 def demo_set(width: int = 2048, seed: int = 0) -> list[tuple[str, np.ndarray]]:
     """The embedded default dataset: (file name, array) pairs ready for any image writer, RGB(A)
     channel order. 8-bit sRGB JPEG, 16-bit sRGB PNG, float32 linear HDR EXR, a tilted room (its

@@ -14,6 +14,7 @@ import io
 import math
 import re
 import textwrap
+from collections import Counter
 from collections.abc import Iterable, Mapping, Sequence
 from importlib.metadata import version
 from pathlib import Path
@@ -33,6 +34,8 @@ from puffin4m.engine.stage import reason_kind
 from puffin4m.geometry.terms import PARAMETERS, Vocabulary, load_vocabulary
 from puffin4m.imaging.panorama_io import ToneMap, encode_jpeg, read_linear, tonemap_to_srgb8
 from puffin4m.inspect import preview
+from puffin4m.outputs import provenance, webdataset
+from puffin4m.text.passes import OFFLINE_SCORER
 
 SECTIONS = (
     ("stages", "Stages"),
@@ -43,6 +46,8 @@ SECTIONS = (
     ("tonemap", "Tone mapping"),
     ("alignment", "Alignment"),
     ("captions", "Captions"),
+    ("guidance", "Photographic guidance"),
+    ("provenance", "Provenance"),
     ("previews", "Contact sheets"),
 )
 ANGLES = ("roll", "pitch", "vfov", "yaw")
@@ -435,6 +440,26 @@ def tonemap_section(out: str | Path, config: PipelineConfig) -> list[dict] | Non
     return tiles
 
 
+def guidance_section(layout: Layout) -> dict | None:
+    """Who labelled the photography groups and what that measures; None before the stage."""
+    if not layout.aesthetic_labels.is_file():
+        return None
+    facts = webdataset.photography_facts(layout.guidance_rows())
+    return {**facts, "offline": OFFLINE_SCORER in facts["scorers"]}
+
+
+def provenance_section(layout: Layout, config: PipelineConfig) -> dict:
+    """Tool, config, models per pass, templates, and the panoramas by source and licence."""
+    rows = tables.read_rows(layout.panoramas_table) if layout.panoramas_table.exists() else []
+    rows = [row for row in rows if row["status"] == "ok"]
+    not_given = webdataset.NOT_GIVEN
+    return {
+        **provenance.provenance(layout, config),
+        "sources": Counter(row["source"] or not_given for row in rows).most_common(),
+        "licenses": Counter(row["license"] or not_given for row in rows).most_common(),
+    }
+
+
 def gather(out: str | Path, config: PipelineConfig, count: int = 64, seed: int = 0) -> dict:
     """Everything the page shows, read from the output folder."""
     out, layout = Path(out), Layout(out)
@@ -457,6 +482,8 @@ def gather(out: str | Path, config: PipelineConfig, count: int = 64, seed: int =
         "alignment": alignment_section(alignment),
         "captions": caption_section(captions),
         "tonemap": tonemap_section(out, config),
+        "guidance": guidance_section(layout),
+        "provenance": provenance_section(layout, config),
         "sheets": [
             {"name": name, "title": sheet_titles[name], "src": jpeg_data_uri(picture)}
             for name, picture in preview.contact_sheets(

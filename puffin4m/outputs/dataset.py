@@ -51,6 +51,7 @@ class Dataset:
     rows: Mapping[str, list[dict]]  # task name -> rows in key order
     panoramas: Mapping[str, dict]  # ingest rows by pano_id
     seed: int
+    provenance: Mapping | None = None  # what made it (puffin4m.outputs.provenance)
 
     def image(self, row: dict, column: str) -> Path:
         """The crop a row's file column names."""

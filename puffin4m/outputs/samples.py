@@ -11,6 +11,7 @@ import dataclasses
 import math
 
 from puffin4m.text import formats, tasks
+from puffin4m.text.passes import scorer_measures
 from puffin4m.text.prompts import load_prompt
 
 CAPTION_FIELDS = ("caption", "distill", "reasoning")  # the caption stage's passes
@@ -129,15 +130,19 @@ def _guidance_task(row: dict) -> dict:
 def photography(row: dict, panorama: dict, captions: dict | None = None) -> dict:
     """The json of a photographic-guidance sample (jpg: the initial view, best.jpg: the view
     the scorer preferred): the initial camera, the pitch and yaw turn to the best view, and the
-    guidance prompt and answer. The scorer is named, so a heuristic is never taken for a model."""
+    guidance prompt and answer. The scorer is named, with what its labels measure, so a
+    heuristic is never taken for a model."""
     focal = row["height"] / (2.0 * math.tan(row["vfov"] / 2.0))
     return {
         "task": "photography",
         "view_id": row["group_id"],
         "camera": camera_block({**row, "focal": focal}),
         "guidance": {
-            k: row[k]
-            for k in ("pitch_offset", "yaw_offset", "best_member", "initial_is_best", "scorer")
+            **{
+                k: row[k]
+                for k in ("pitch_offset", "yaw_offset", "best_member", "initial_is_best", "scorer")
+            },
+            "measures": scorer_measures(row["scorer"]),
         },
         "terms": _terms_block(row),
         "panorama": {**_panorama_block(row, panorama), "view_index": 0},

@@ -21,7 +21,7 @@ import io
 import json
 import math
 from collections import Counter
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,6 +36,7 @@ from puffin4m.geometry.perspective_fields import camera_map
 from puffin4m.geometry.sampling import seeded_rng
 from puffin4m.outputs.dataset import TASK_SETS, TASKS, Dataset, TaskSet
 from puffin4m.outputs.tar import shard_name, shard_paths, tar_member_bytes, wids_index, write_shard
+from puffin4m.text.passes import OFFLINE_SCORER, scorer_measures
 
 _JSON_ESTIMATE = 2048  # bytes planned for a sample's json member (they are about 1-1.5 KB)
 
@@ -211,7 +212,13 @@ def write(dataset: Dataset, folder: Path, settings: ShardsConfig, executor: Exec
             folder / f"{task.name}.wids.json", (json.dumps(index, indent=1) + "\n").encode()
         )
         summary[task.name] = {"samples": len(rows), "shards": len(specs)}
-    stats = statistics(dataset.rows[TASK_SETS[0].name], list(dataset.panoramas.values()), summary)
+    stats = statistics(
+        dataset.rows[TASK_SETS[0].name],
+        list(dataset.panoramas.values()),
+        summary,
+        guidance=dataset.rows["photography"],
+        provenance=dataset.provenance,
+    )
     write_bytes(
         folder / "stats.json", (json.dumps(stats, indent=1, sort_keys=True) + "\n").encode()
     )
@@ -241,8 +248,28 @@ def _histogram(values_deg: np.ndarray, low: float, high: float, width: float) ->
     return {"edges_deg": edges.tolist(), "counts": counts.tolist()}
 
 
-def statistics(rows: list[dict], panoramas: list[dict], summary: dict) -> dict:
-    """Counts, camera distributions, term cells, sources and licences of what was sharded."""
+NOT_GIVEN = "not given"  # a panorama ingested without a source or licence
+
+
+def photography_facts(guidance: Sequence[dict]) -> dict:
+    """Groups of the photography shards by scorer, and what each scorer's labels measure."""
+    scorers = Counter(row["scorer"] for row in guidance)
+    return {
+        "groups": len(guidance),
+        "scorers": dict(sorted(scorers.items())),
+        "measures": {scorer: scorer_measures(scorer) for scorer in sorted(scorers)},
+    }
+
+
+def statistics(
+    rows: list[dict],
+    panoramas: list[dict],
+    summary: dict,
+    guidance: Sequence[dict] = (),
+    provenance: Mapping | None = None,
+) -> dict:
+    """Counts, camera distributions, term cells, sources and licences of what was sharded, who
+    labelled the photography groups, and what made the dataset."""
     used = {row["pano_id"] for row in rows}
     angles = {k: np.degrees([row[k] for row in rows]) for k in ("roll", "pitch", "vfov", "yaw")}
     ranges = {"roll": (-90, 90, 5), "pitch": (-90, 90, 5), "vfov": (0, 180, 5), "yaw": (0, 360, 15)}
@@ -256,12 +283,67 @@ def statistics(rows: list[dict], panoramas: list[dict], summary: dict) -> dict:
         "terms": {
             p: dict(Counter(r[f"{p}_term"] for r in rows)) for p in ("roll", "pitch", "vfov")
         },
-        "sources": dict(Counter(str(p["source"]) for p in panoramas if p["pano_id"] in used)),
-        "licenses": dict(Counter(str(p["license"]) for p in panoramas if p["pano_id"] in used)),
+        "sources": dict(
+            Counter(p["source"] or NOT_GIVEN for p in panoramas if p["pano_id"] in used)
+        ),
+        "licenses": dict(
+            Counter(p["license"] or NOT_GIVEN for p in panoramas if p["pano_id"] in used)
+        ),
+        "photography": photography_facts(guidance),
+        "provenance": dict(provenance) if provenance is not None else None,
         "upsampling_factor_median": float(np.median([r["upsampling_factor"] for r in rows]))
         if rows
         else math.nan,
     }
+
+
+def _shard_range(task: str, shards: int) -> str:
+    """The brace pattern of a task's shard files, as WebDataset expands it."""
+    return f"{task}-{{{0:06d}..{shards - 1:06d}}}.tar"
+
+
+def photography_card(facts: dict) -> str:
+    """The card's paragraph on who labelled the photography groups and what that measures."""
+    if not facts["groups"]:
+        return (
+            "No photography shards: no model scored the photography groups. The offline "
+            f"heuristic `{OFFLINE_SCORER}` is used only when asked for "
+            "(`[aesthetic] offline = true`), because it measures image statistics, not "
+            "aesthetics."
+        )
+    lines = [
+        f"- {count} groups labelled by `{scorer}`: {facts['measures'][scorer]}."
+        for scorer, count in facts["scorers"].items()
+    ]
+    if OFFLINE_SCORER in facts["scorers"]:
+        lines.append(
+            "- The offline heuristic's labels are image statistics, not aesthetic judgements: "
+            "score with a vision-language model for labels to train on."
+        )
+    return "The best view of each group was chosen by:\n\n" + "\n".join(lines)
+
+
+def provenance_card(block: dict | None) -> str:
+    """The card's provenance section: tool, config, models per pass, templates."""
+    if block is None:
+        return "Not recorded."
+    models = "\n".join(
+        f"| {m['stage']} | {m['pass']} | {m['requested']} | {m['served'] or '-'} | {m['answers']} |"
+        for m in block["models"]
+    )
+    no_model = "| - | - | none: no model answered (captions absent, never invented) | - | 0 |"
+    templates = "\n".join(f"| {name} | {digest} |" for name, digest in block["templates"].items())
+    tool, config = block["tool"], block["config"]
+    return f"""Made by {tool["name"]} {tool["version"]} with the pipeline config `{config["hash"]}`
+(SHA-256 of its values, 12 hex digits) and seed {config["seed"]}.
+
+| stage | pass | model asked for | model that answered | answers |
+|---|---|---|---|---|
+{models or no_model}
+
+| prompt template | hash |
+|---|---|
+{templates}"""
 
 
 def dataset_card(stats: dict) -> str:
@@ -277,6 +359,9 @@ def dataset_card(stats: dict) -> str:
     )
     sources = "\n".join(f"| {source} | {count} |" for source, count in stats["sources"].items())
     licenses = "\n".join(f"| {license} | {count} |" for license, count in stats["licenses"].items())
+    task, shards = next(
+        ((t, f["shards"]) for t, f in stats["tasks"].items() if f["shards"]), ("single", 1)
+    )
     return f"""# puffin4m dataset
 
 Camera-centric samples rendered from {stats["panoramas"]} panoramas ({stats["views"]} views) by
@@ -298,6 +383,10 @@ Perspective Field: up_x, up_y, latitude divided by pi/2, channel first).
 Camera histograms (5-degree bins) are in `stats.json`; the median upsampling factor
 (panorama pixels per crop pixel at the centre) is {stats["upsampling_factor_median"]:.3f}.
 
+## Photographic guidance
+
+{photography_card(stats["photography"])}
+
 ## Sources and licences (panoramas)
 
 | source | panoramas |
@@ -308,13 +397,17 @@ Camera histograms (5-degree bins) are in `stats.json`; the median upsampling fac
 |---|---|
 {licenses}
 
+## Provenance
+
+{provenance_card(stats["provenance"])}
+
 ## Reading
 
 ```python
 import webdataset as wds
-dataset = wds.WebDataset("single-{{000000..000009}}.tar").decode("rgb")
+dataset = wds.WebDataset("{_shard_range(task, shards)}").decode("rgb")
 import wids
-dataset = wids.ShardListDataset("single.wids.json")
+dataset = wids.ShardListDataset("{task}.wids.json")
 from puffin4m.outputs.reader import camera_map_from_sample  # the camera map of any sample
 ```
 """

@@ -72,7 +72,14 @@ from puffin4m.engine.executor import Executor
 from puffin4m.engine.stage import Context, Stage, table_status
 from puffin4m.geometry.terms import load_vocabulary
 from puffin4m.text import formats
-from puffin4m.text.passes import CRITERIA, HIGHEST, LOWEST, PASSES, ViewRequests
+from puffin4m.text.passes import (
+    CRITERIA,
+    HIGHEST,
+    LOWEST,
+    OFFLINE_SCORER,
+    PASSES,
+    ViewRequests,
+)
 from puffin4m.text.tasks import photography_texts
 from puffin4m.vlm import answers
 from puffin4m.vlm.requests import Result, Skipped
@@ -233,7 +240,6 @@ def _by_group(rows: Iterable[Mapping]) -> dict[str, list[Mapping]]:
 
 # ---- the offline scorer --------------------------------------------------------------------
 
-OFFLINE_SCORER = "offline:image-statistics-v1"
 ANALYSIS_SIZE = 128
 GREY_BINS = 64
 CENTRE_SIGMA = 0.2  # of the frame size
@@ -429,11 +435,19 @@ def _summary(scores: list[dict], labels: list[dict]) -> dict:
     }
 
 
+NO_MODEL = (
+    "no model to score the photography groups, so no photography shards; the offline "
+    f"heuristic ({OFFLINE_SCORER}) measures image statistics, not aesthetics: set "
+    "[aesthetic] offline = true (or `puffin4m aesthetic --offline`) to use it"
+)
+
+
 def aesthetic(ctx: Context) -> dict:
     """Score every photography view and label every group. Scores come from the model of the
     context's answer source (an endpoint, a batch file to export or one to import); without
-    one, from the offline scorer. Returns the scorer and counts of groups and scores by
-    status."""
+    one, from the offline scorer, but only when the config asks for it ([aesthetic] offline):
+    otherwise nothing is labelled and the summary says why. Returns the scorer and counts of
+    groups and scores by status."""
     source = ctx.answers if ctx.answers is not None and ctx.answers.given else None
     if (
         source is not None
@@ -447,6 +461,8 @@ def aesthetic(ctx: Context) -> dict:
     model = scoring_model(source.models) if source is not None else None
     if source is not None and not model:
         raise BadArguments("name the model that scores the views (--model)")
+    if source is None and not ctx.config.aesthetic.offline:
+        return {"skipped": NO_MODEL}
     views = ctx.layout.render_rows("photography")
     if source is not None and model:
         scorer = model
@@ -463,7 +479,7 @@ def aesthetic(ctx: Context) -> dict:
 
 
 class Aesthetic(Stage):
-    """Scores by the model of the answer source, else by the offline scorer."""
+    """Scores by the model of the answer source, else by the offline scorer when asked."""
 
     name = "aesthetic"
     reads = ("render",)

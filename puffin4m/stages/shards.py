@@ -13,7 +13,7 @@ import json
 
 from puffin4m.engine.layout import Layout
 from puffin4m.engine.stage import Context, Stage
-from puffin4m.outputs import WRITERS
+from puffin4m.outputs import WRITERS, provenance
 from puffin4m.outputs.dataset import TASK_SETS, Dataset, TaskSet
 
 _INITIAL_TERMS = ("roll_term", "pitch_term", "vfov_term", "vocabulary")
@@ -56,6 +56,7 @@ def dataset(ctx: Context) -> Dataset:
         {task.name: training_rows(ctx.layout, task) for task in TASK_SETS},
         {row["pano_id"]: row for row in ingested},
         ctx.config.seed,
+        provenance.provenance(ctx.layout, ctx.config),
     )
 
 

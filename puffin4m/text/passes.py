@@ -36,6 +36,22 @@ CRITERIA = (
     "spatial_harmonisation",
 )
 LOWEST, HIGHEST = 1, 10
+# the scorer of photography groups without a model (puffin4m.stages.aesthetic), and what its
+# labels measure, said wherever they are used
+OFFLINE_SCORER = "offline:image-statistics-v1"
+OFFLINE_MEASURES = (
+    "image statistics (grey-histogram entropy, centred edge energy, edge balance, camera "
+    "levelness), not aesthetics"
+)
+
+
+def scorer_measures(scorer: str) -> str:
+    """What a scorer's photographic-guidance labels measure."""
+    if scorer == OFFLINE_SCORER:
+        return OFFLINE_MEASURES
+    return f"aesthetic scores by the vision-language model {scorer}"
+
+
 _OUT_OF_TEN = re.compile(r"\s*(?:/|out\s+of)\s*10\b", re.I)
 _NUMBER = re.compile(r"\d+(?:[.,]\d+)?")
 
