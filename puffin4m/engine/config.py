@@ -249,7 +249,7 @@ class AlignConfig:
     """Gravity alignment (puffin4m.imaging.alignment): the resolution lines are found at, when an estimate is
     trusted, and what render does with panoramas whose alignment is not "ok"."""
 
-    analysis_width: int = 1024  # wider panoramas are area-averaged to this width first
+    analysis_width: int = 2048  # wider panoramas are area-averaged to this width first
     min_lines: int = 30  # segments through the vertical vanishing point an "ok" estimate needs
     min_confidence: float = 0.5  # estimates less likely to be within 0.5 degrees are no_structure
     policy: str = "keep"  # no_structure / failed panoramas: "keep" (as captured) or "skip"

@@ -1,6 +1,7 @@
-"""Gravity from line segments: which way is up in a panorama, and the rotation making it upright.
+"""Gravity of a panorama: which way is up, from its vertical lines or else its horizon, and the
+rotation making it upright.
 
-1. Segments: the panorama (a small grey copy at a fixed analysis width) is rendered into the six
+1. Segments: the panorama (a grey copy at most `analysis_width` wide) is rendered into the six
    cube-face views of its own frame with the project's renderer; OpenCV's LSD (von Gioi et al.,
    at scale 1: the views are already anti-aliased) finds straight segments in each view; each is
    lifted to the sphere as the great circle through its end rays (unit normal n, angular length
@@ -8,36 +9,52 @@
    counted twice where the wider-than-90-degree views overlap).
 2. Vanishing points: a direction v is a vanishing point of the segments whose great circles pass
    through it, |n . v| ~ 0. Every direction of a half sphere grid (about 2 degrees apart) is
-   scored by the length of the segments passing near it; the best is refined by least squares
-   (the smallest eigenvector of sum L^2 n n^T over its inliers, in shrinking bands of
-   misalignment), its inliers are removed, and so on: any number of vanishing points anywhere on
-   the sphere (Atlanta world: several horizontal directions), no prior on where the vertical is.
+   scored by the length of the longest segments passing near it; the best is refined by least
+   squares, its inliers are removed, and so on: any number of vanishing points anywhere on the
+   sphere (Atlanta world: several horizontal directions), no prior on where the vertical is.
 3. The vertical: appearance says roughly where it is, lines say exactly. The panorama is most
    stratified about the true vertical (sky above ground, ceiling above floor: each band of
    latitude alike at every azimuth), which tells it from the horizontal directions of a box room
    where line geometry alone cannot at tilts beyond 45 degrees. The vertical is the best-supported
    vanishing point within 45 degrees of the most stratified direction (which strays up to ~30
-   degrees from the vertical under a cloudy sky, while horizontal ones lie 90 degrees away); with
-   none (open landscapes, whose lines lie along the horizon), the scene is "no_structure". The
-   sign (up, not down) is the one within 90 degrees of the panorama's own up, the only use of its
-   own frame: tilts of 90 degrees or more are not recovered.
-4. R_align (d_world = R_align @ d_pano, docs/conventions.md) is the smallest rotation taking the
-   estimated up to world up: yaw is unobservable from gravity and left as captured.
+   degrees from the vertical under a cloudy sky, while horizontal ones lie 90 degrees away). It
+   is then fitted again over all segments in shrinking bands around it, each weighted by its
+   length over the sine of its distance from the vertical (the error of n . v that a segment's
+   direction error makes) and a Cauchy weight of its misalignment: a mode of the near-vertical
+   lines, not a mean of several leaning families.
+4. The horizon, when no vertical is found (open landscapes, whose lines lie along the horizon):
+   a sea horizon or a far shoreline is a circle of constant latitude on the sphere (a great
+   circle for the sea, a slightly smaller one for a shore some way off), whose axis is the up
+   direction whatever its dip. Points along the long segments that run along a candidate circle
+   vote for it (skimage.measure.ransac over circles through three points); the winner must have
+   a small dip and span a wide range of azimuth. A rival circle of comparable support with another
+   axis makes it doubtful, as a rival family of near-vertical lines makes the vertical.
+5. The sign (up, not down) is the one within 90 degrees of the panorama's own up, the only use of
+   its own frame: tilts of 90 degrees or more are not recovered. R_align (d_world = R_align @
+   d_pano, docs/conventions.md) is the smallest rotation taking the estimated up to world up:
+   yaw is unobservable from gravity and left as captured.
+
+Each estimate has a confidence: the probability that its error is below TOLERANCE, for a Gaussian
+error of the fitted standard deviation (widened by a floor for what the fit cannot see), times 1 -
+the rival's support over its own. Estimates below `min_confidence` are "no_structure".
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from skimage.measure import ransac
 
 from puffin4m.engine.config import AlignConfig
 from puffin4m.geometry.camera import WORLD_UP, Camera, equirect_directions
 from puffin4m.imaging.renderer import render_views
 
-METHOD = "lsd-sphere-vp"
-VERSION = "1.0"
+METHOD = "lsd-sphere-vp"  # the vertical from vanishing points of line segments
+HORIZON_METHOD = "horizon-circle"  # the axis of a horizon circle of constant latitude
+VERSION = "2.0"
 
 # (yaw, pitch) / pi of the six cube-face views
 CUBE_FACES = ((0.0, 0.0), (0.5, 0.0), (1.0, 0.0), (1.5, 0.0), (0.0, 0.5), (0.0, -0.5))
@@ -49,12 +66,32 @@ VOTE_BAND = np.deg2rad(2.0)  # a segment votes for grid directions this close to
 REFINE_BANDS = np.deg2rad([2.0, 1.5, 1.0, 0.7, 0.5])  # misalignment bands of the refinements
 INLIER_BAND = np.deg2rad(1.5)  # segments misaligned less than this are taken by a vanishing point
 MAX_VANISHING_POINTS = 8
+MAX_VOTERS = 1500  # the longest segments vote in the grid search; all take part in the fits
+VERTICAL_BANDS = np.deg2rad([4.0, 3.0, 2.0, 1.5, 1.0, 0.7, 0.5])  # the vertical's final fit
+NEAR_POLE = np.deg2rad(10.0)  # segments nearer the vertical than this count as this far
+LEANING = np.deg2rad(10.0)  # a rival vertical family this close leans, farther is another thing
 THUMBNAIL = (64, 32)  # panorama size at which the stratification is measured
 STRATA = 18  # latitude bands (10 degrees) of the stratification
 APPEARANCE_SPACING = np.deg2rad(5.0)  # directions tried for the most stratified one
 AGREEMENT = np.deg2rad(45.0)  # the vertical lies this close to the most stratified direction
 MIN_STRATIFICATION = 0.1  # scenes stratified less about every direction have no appearance up
 TOLERANCE = np.deg2rad(0.5)  # confidence: probability that the error is below this
+UNCERTAINTY_FLOOR = {
+    METHOD: np.deg2rad(0.05),
+    HORIZON_METHOD: np.deg2rad(0.1),
+}  # added in quadrature
+UNCERTAINTY_SCALE = {METHOD: 1.0, HORIZON_METHOD: 1.0}  # fitted standard deviation to actual
+HORIZON_MIN_SEGMENT = np.deg2rad(2.0)  # segments shorter than this do not vote for a horizon
+HORIZON_SPACING = np.deg2rad(0.5)  # points sampled along the segments that vote
+HORIZON_BAND = np.deg2rad(0.25)  # a point this close to a circle supports it
+HORIZON_TURN = np.deg2rad(1.0)  # a segment runs along a circle if its normal is this near the axis
+HORIZON_MAX_DIP = np.deg2rad(1.5)  # the horizon is at most this far below (or above) the equator
+HORIZON_MIN_COVER = np.deg2rad(120.0)  # azimuth range a horizon must span
+HORIZON_COVER_BIN = np.deg2rad(10.0)  # azimuth bins the span is counted in
+HORIZON_MIN_SEGMENTS = 8  # segments a horizon is made of, at least
+HORIZON_RIVAL = np.deg2rad(0.5)  # circles whose axes differ by more than this are rivals
+HORIZON_TRIALS = 1000  # RANSAC samples (seeded: the estimate is deterministic)
+MAX_TILT = np.deg2rad(75.0)  # horizon axes tried lie this close to the panorama's own up
 
 
 @dataclass(frozen=True)
@@ -105,7 +142,21 @@ class Gravity:
     confidence: float  # in [0, 1]
     uncertainty: float | None  # standard deviation of up along its least certain axis, radians
     lines: int  # segments found on the sphere
-    vertical_lines: int  # segments through the vertical vanishing point
+    vertical_lines: int  # segments through the vertical vanishing point (or along the horizon)
+    method: str = METHOD  # METHOD or HORIZON_METHOD: what the estimate (or the attempt) rests on
+
+
+@dataclass(frozen=True)
+class Horizon:
+    """A circle of constant latitude found among the segments: {p : axis . p = sin(dip)}."""
+
+    axis: np.ndarray  # (3,) unit, the up direction, sign towards the panorama's own up
+    dip: float  # latitude of the circle about its axis, radians (negative: below the equator)
+    cover: float  # azimuth range its segments span, radians
+    segments: int  # segments running along it
+    support: float  # total angular length of its supporting points, radians
+    uncertainty: float  # standard deviation of the axis along its least certain direction
+    rival_share: float  # support of the best circle with another axis, over its own
 
 
 # --- segments ------------------------------------------------------------------------------------
@@ -218,19 +269,24 @@ def direction_uncertainty(
 
 
 def vanishing_points(segments: Segments) -> list[VanishingPoint]:
-    """Vanishing points, strongest first: greedy extraction of the best-supported grid direction,
-    refined, its inliers removed before the next."""
-    grid = half_sphere_grid(GRID_SPACING)
-    votes = passing_near(segments.normals, grid, VOTE_BAND)
-    score = segments.lengths @ votes
+    """Vanishing points, strongest first: greedy extraction of the grid direction best supported
+    by the MAX_VOTERS longest segments, refined over all, its inliers removed before the next."""
+    grid = half_sphere_grid(GRID_SPACING).astype(np.float32)
+    voters = np.zeros(len(segments), bool)
+    voters[np.argsort(-segments.lengths)[:MAX_VOTERS]] = True
+    votes = passing_near(segments.normals[voters].astype(np.float32), grid, VOTE_BAND)
+    weights = segments.lengths[voters].astype(np.float32)
+    score = weights @ votes
     usable = np.ones(len(segments), bool)
     found: list[VanishingPoint] = []
     while len(found) < MAX_VANISHING_POINTS and usable.sum() >= 3:
-        direction, eigenvalues = refine_direction(segments, grid[np.argmax(score)], usable)
+        direction, eigenvalues = refine_direction(
+            segments, grid[np.argmax(score)].astype(float), usable
+        )
         taken = usable & (misalignment(segments, direction) < np.sin(INLIER_BAND))
         if taken.sum() < 3:
             break
-        score = score - segments.lengths[taken] @ votes[taken]
+        score = score - weights[taken[voters]] @ votes[taken[voters]]
         uncertainty = direction_uncertainty(segments, direction, eigenvalues, usable)
         usable &= ~taken
         found.append(
@@ -284,6 +340,150 @@ def vertical_candidates(
     return sorted(agreeing, key=lambda p: -p.support)
 
 
+def refine_vertical(segments: Segments, direction: np.ndarray) -> tuple[np.ndarray, float, int]:
+    """The vertical fitted over all segments in the shrinking VERTICAL_BANDS of misalignment
+    around `direction`: the smallest eigenvector of sum w n n^T with w = (L / sin d)^2 (a segment's
+    direction error falls as 1 / L and moves its great circle at the vertical by that times the
+    sine of the angle d from its midpoint) times a Cauchy weight of the misalignment at half the
+    band. Returns the direction, its standard deviation along its least certain axis (the robust
+    spread of the weighted residuals over the square root of the fit's curvature there), and the
+    number of segments in the last band."""
+    eigenvalues, near, weight = np.zeros(3), np.zeros(len(segments), bool), np.zeros(0)
+    for band in VERTICAL_BANDS:
+        off = misalignment(segments, direction)
+        inside = off < np.sin(band)
+        if inside.sum() < 3:
+            break
+        near = inside
+        sine = np.linalg.norm(np.cross(segments.midpoints[near], direction), axis=-1)
+        weight = (segments.lengths[near] / np.maximum(sine, np.sin(NEAR_POLE))) ** 2 / (
+            1.0 + (off[near] / np.sin(band / 2)) ** 2
+        )
+        n = segments.normals[near]
+        eigenvalues, vectors = np.linalg.eigh((n * weight[:, None]).T @ n)
+        direction = vectors[:, 0] * np.sign(vectors[:, 0] @ direction)
+    if near.sum() < 3 or eigenvalues[1] <= 0:
+        return direction, np.inf, int(near.sum())
+    residual = np.sqrt(weight) * np.abs(segments.normals[near] @ direction)
+    spread = 1.4826 * np.median(residual)
+    return direction, float(spread / np.sqrt(eigenvalues[1])), int(near.sum())
+
+
+# --- the horizon ---------------------------------------------------------------------------------
+
+
+class Circle:
+    """A circle on the unit sphere, {p : axis . p = offset}, as skimage.measure.ransac fits
+    models: data rows are (point, normal of the point's segment), (N, 6)."""
+
+    def __init__(self, axis: np.ndarray | None, offset: float = 0.0):
+        self.axis, self.offset = axis, offset
+
+    def __bool__(self) -> bool:
+        return self.axis is not None
+
+    @classmethod
+    def from_estimate(cls, data: np.ndarray) -> Circle:
+        """The least-squares plane through the points (falsy when they are collinear)."""
+        points = data[:, :3]
+        centre = points.mean(axis=0)
+        values, vectors = np.linalg.eigh((points - centre).T @ (points - centre))
+        if values[1] <= 1e-12 * max(values[2], 1e-300):
+            return cls(None)
+        axis = vectors[:, 0] if vectors[:, 0] @ WORLD_UP >= 0 else -vectors[:, 0]
+        return cls(axis, float(centre @ axis))
+
+    def residuals(self, data: np.ndarray) -> np.ndarray:
+        """How far each point is off the circle; 1 where its segment does not run along it."""
+        off = np.abs(data[:, :3] @ self.axis - self.offset)
+        turn = np.linalg.norm(np.cross(data[:, 3:], self.axis), axis=-1)
+        return np.where(turn < abs(self.offset) + np.sin(HORIZON_TURN), off, 1.0)
+
+    def plausible(self) -> bool:
+        """A horizon: near the equator of an axis within MAX_TILT of the panorama's own up."""
+        return abs(self.offset) < np.sin(HORIZON_MAX_DIP) and self.axis @ WORLD_UP > np.cos(
+            MAX_TILT
+        )
+
+
+def sample_arcs(segments: Segments, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points (P, 3) along every segment's arc, about `spacing` apart and both ends included,
+    and the index (P,) of the segment each lies on."""
+    counts = np.round(segments.lengths / spacing).astype(int) + 1
+    owner = np.repeat(np.arange(len(segments)), counts)
+    first = np.cumsum(counts) - counts
+    fraction = (np.arange(owner.size) - first[owner]) / np.maximum(counts[owner] - 1, 1) - 0.5
+    angle = (fraction * segments.lengths[owner])[:, None]
+    middle = segments.midpoints[owner]
+    tangent = np.cross(segments.normals[owner], middle)
+    return middle * np.cos(angle) + tangent * np.sin(angle), owner
+
+
+def fit_circle(data: np.ndarray) -> tuple[Circle, np.ndarray] | None:
+    """The circle most points support (ransac, seeded) and its inliers; None when none does."""
+    if len(data) < 3:
+        return None
+    with warnings.catch_warnings():  # "model is not valid": no circle is a horizon, said below
+        warnings.simplefilter("ignore", UserWarning)
+        model, inliers = ransac(
+            data,
+            Circle,
+            3,
+            np.sin(HORIZON_BAND),
+            is_model_valid=lambda model, *_: model.plausible(),
+            max_trials=HORIZON_TRIALS,
+            rng=0,
+        )
+    if model is None or not model or inliers is None or not model.plausible():
+        return None
+    return model, inliers
+
+
+def find_horizon(segments: Segments) -> Horizon | None:
+    """The horizon circle of the long segments that could lie along one (see the module
+    docstring), or None: no circle near the equator of a plausible axis, or one spanning less
+    than HORIZON_MIN_COVER of azimuth or made of fewer than HORIZON_MIN_SEGMENTS segments."""
+    long = segments.subset(
+        (segments.lengths >= HORIZON_MIN_SEGMENT)
+        & (np.abs(segments.normals @ WORLD_UP) > np.cos(MAX_TILT))
+    )
+    points, owner = sample_arcs(long, HORIZON_SPACING)
+    data = np.concatenate([points, long.normals[owner]], axis=1)
+    found = fit_circle(data)
+    if found is None:
+        return None
+    circle, inliers = found
+    axis = circle.axis
+    ring = np.cross(axis, np.eye(3)[np.argmin(np.abs(axis))])
+    ring /= np.linalg.norm(ring)
+    p = points[inliers]
+    azimuth = np.arctan2(p @ np.cross(axis, ring), p @ ring)
+    cover = np.unique(((azimuth + np.pi) // HORIZON_COVER_BIN).astype(int)).size * HORIZON_COVER_BIN
+    members = np.unique(owner[inliers])
+    if cover < HORIZON_MIN_COVER or members.size < HORIZON_MIN_SEGMENTS:
+        return None
+    # the axis' standard deviation: the robust spread of the points off the plane over the root
+    # of the plane fit's curvature in its weakest direction, counting each segment as two
+    # independent points (points along one segment share its error)
+    centred = p - p.mean(axis=0)
+    curvature = np.linalg.eigvalsh(centred.T @ centred)[1] * 2 * members.size / len(p)
+    spread = 1.4826 * np.median(np.abs(p @ axis - circle.offset))
+    support = float(inliers.sum() * HORIZON_SPACING)
+    rival = fit_circle(data[~np.isin(owner, members)])
+    rival_support = 0.0
+    if rival is not None and np.arccos(min(1.0, rival[0].axis @ axis)) > HORIZON_RIVAL:
+        rival_support = float(rival[1].sum() * HORIZON_SPACING)
+    return Horizon(
+        axis,
+        float(np.arcsin(circle.offset)),
+        float(cover),
+        int(members.size),
+        support,
+        float(spread / np.sqrt(max(curvature, 1e-300))),
+        rival_support / support,
+    )
+
+
 def upright_rotation(up: np.ndarray) -> np.ndarray:
     """R_align: the smallest rotation taking `up` (world up in the panorama's frame) to WORLD_UP."""
     up = up / np.linalg.norm(up)
@@ -313,40 +513,60 @@ def appearance_thumbnail(rgb: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(small, cv2.COLOR_RGB2LAB)
 
 
+def confidence_of(method: str, uncertainty: float, rival_share: float) -> tuple[float, float]:
+    """(confidence, calibrated standard deviation) of an estimate: the fitted standard deviation
+    scaled and widened by the method's floor, the probability that a 2-D Gaussian error of that
+    deviation is below TOLERANCE, times 1 - the rival's share."""
+    sigma = float(np.hypot(UNCERTAINTY_SCALE[method] * uncertainty, UNCERTAINTY_FLOOR[method]))
+    precision = 1.0 - np.exp(-0.5 * (TOLERANCE / sigma) ** 2)
+    return float(precision * max(0.0, 1.0 - rival_share)), sigma
+
+
 def no_structure(
-    reason: str, lines: int, vertical_lines: int = 0, confidence: float = 0.0
+    reason: str,
+    lines: int,
+    vertical_lines: int = 0,
+    confidence: float = 0.0,
+    method: str = METHOD,
 ) -> Gravity:
     return Gravity(
-        "no_structure", reason, None, None, None, confidence, None, lines, vertical_lines
+        "no_structure", reason, None, None, None, confidence, None, lines, vertical_lines, method
     )
 
 
-def estimate_gravity(rgb: np.ndarray, settings: AlignConfig = AlignConfig()) -> Gravity:
-    """Gravity of one (H, W, 3) uint8 panorama; "no_structure" when the lines do not tell.
+def upright(
+    direction: np.ndarray, confidence: float, sigma: float, lines: int, count: int, method: str
+) -> Gravity:
+    """An "ok" estimate from an up direction of either sign."""
+    up = direction if direction @ WORLD_UP >= 0 else -direction
+    tilt = float(np.arccos(np.clip(up @ WORLD_UP, -1.0, 1.0)))
+    return Gravity(
+        "ok", None, upright_rotation(up), up, tilt, confidence, sigma, lines, count, method
+    )
 
-    The vertical is the best-supported candidate (vertical_candidates). Its confidence is the
-    probability that its error is below TOLERANCE, for a Gaussian error with the standard
-    deviation fitted from its segments, times 1 - the support of the runner-up candidate over
-    its own: two families of near-vertical lines that disagree make either doubtful.
-    """
-    segments = detect_segments(analysis_grey(rgb, settings.analysis_width))
+
+def from_lines(segments: Segments, thumbnail: np.ndarray, settings: AlignConfig) -> Gravity:
+    """The vertical from the vanishing points (module docstring, steps 2-3)."""
     points = [p for p in vanishing_points(segments) if np.isfinite(p.uncertainty)]
-    candidates = vertical_candidates(points, appearance_thumbnail(rgb))
+    candidates = vertical_candidates(points, thumbnail)
     if not candidates:
         found = (
-            (
-                f"none of {len(points)} vanishing points lies where the scene's appearance puts "
-                "the vertical"
-            )
+            f"none of {len(points)} vanishing points lies where the scene's appearance puts "
+            "the vertical"
             if points
             else "no vanishing point"
         )
         return no_structure(f"{found} ({len(segments)} segments)", len(segments))
     vertical, rivals = candidates[0], candidates[1:]
-    precision = 1.0 - np.exp(-0.5 * (TOLERANCE / vertical.uncertainty) ** 2)
-    rival_share = rivals[0].support / vertical.support if rivals else 0.0
-    confidence = float(precision * (1.0 - rival_share))
-    count = int(vertical.inliers.sum())
+    direction, uncertainty, count = refine_vertical(segments, vertical.direction)
+    rival_share = 0.0
+    if rivals:
+        rival_share = rivals[0].support / vertical.support
+        lean = np.arccos(min(1.0, abs(rivals[0].direction @ direction)))
+        if lean < LEANING:  # leaning families put the vertical somewhere between them, the
+            # more likely away from the stronger one the closer their supports
+            uncertainty = float(np.hypot(uncertainty, rival_share**2 * lean))
+    confidence, sigma = confidence_of(METHOD, uncertainty, rival_share)
     if count < settings.min_lines:
         return no_structure(
             f"only {count} segments through the vertical (need {settings.min_lines})",
@@ -356,21 +576,46 @@ def estimate_gravity(rgb: np.ndarray, settings: AlignConfig = AlignConfig()) -> 
         )
     if confidence < settings.min_confidence:
         return no_structure(
-            f"confidence {confidence:.2f} below {settings.min_confidence}",
+            f"vertical confidence {confidence:.2f} below {settings.min_confidence}",
             len(segments),
             count,
             confidence,
         )
-    up = vertical.direction if vertical.direction @ WORLD_UP >= 0 else -vertical.direction
-    tilt = float(np.arccos(np.clip(up @ WORLD_UP, -1.0, 1.0)))
-    return Gravity(
-        "ok",
-        None,
-        upright_rotation(up),
-        up,
-        tilt,
-        confidence,
-        vertical.uncertainty,
+    return upright(direction, confidence, sigma, len(segments), count, METHOD)
+
+
+def from_horizon(segments: Segments, settings: AlignConfig) -> Gravity:
+    """The up direction as the axis of the horizon circle (module docstring, step 4)."""
+    horizon = find_horizon(segments)
+    if horizon is None:
+        return no_structure("no horizon circle", len(segments), method=HORIZON_METHOD)
+    confidence, sigma = confidence_of(HORIZON_METHOD, horizon.uncertainty, horizon.rival_share)
+    if confidence < settings.min_confidence:
+        return no_structure(
+            f"horizon confidence {confidence:.2f} below {settings.min_confidence}",
+            len(segments),
+            horizon.segments,
+            confidence,
+            HORIZON_METHOD,
+        )
+    return upright(horizon.axis, confidence, sigma, len(segments), horizon.segments, HORIZON_METHOD)
+
+
+def estimate_gravity(rgb: np.ndarray, settings: AlignConfig = AlignConfig()) -> Gravity:
+    """Gravity of one (H, W, 3) uint8 panorama: from its vertical lines, else from its horizon,
+    else "no_structure" with both reasons (the confidence is the better attempt's)."""
+    segments = detect_segments(analysis_grey(rgb, settings.analysis_width))
+    lines = from_lines(segments, appearance_thumbnail(rgb), settings)
+    if lines.status == "ok":
+        return lines
+    horizon = from_horizon(segments, settings)
+    if horizon.status == "ok":
+        return horizon
+    best = max(lines, horizon, key=lambda g: g.confidence)
+    return no_structure(
+        f"{lines.reason}; {horizon.reason}",
         len(segments),
-        count,
+        best.vertical_lines,
+        best.confidence,
+        best.method,
     )

@@ -85,6 +85,7 @@ def gravity_row(pano_id: str, path: str, gravity: alignment.Gravity) -> dict:
         uncertainty=gravity.uncertainty,
         lines=gravity.lines,
         vertical_lines=gravity.vertical_lines,
+        method=gravity.method,
     )
 
 
