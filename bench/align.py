@@ -1,39 +1,60 @@
-"""Bench section "align": gravity accuracy on tilted panoramas, and seconds per panorama.
+"""Bench section "align": gravity accuracy on tilted panoramas, its confidence, and seconds per panorama.
 
 Accuracy (the gravity error is the angle between the estimated and the true up):
 - synthetic rooms and street scenes (puffin4m.imaging.synth, 2048 wide; 1024 with --quick) tilted by
   random rotations of 0-60 degrees in random directions, with a random heading;
-- the real panoramas of /work/shared/panoramas, judged upright, rotated by random tilts of 0-60
-  degrees (upright_panorama): the error against their nominal up, and against the estimate on
-  the untilted file (their own residual tilt is unknown, so this isolates the estimator);
-- HorizonNet's tilted demo made upright against HorizonNet's own aligned output.
+- the real tilted set: each shared panorama (/work/shared/panoramas, all judged upright by eye)
+  as a 2048x1024 copy, and that copy rotated by known random rotations, two per tilt bin of 15
+  degrees up to 60 (one with --quick). Per scene class and tilt bin: the equivariance error (the
+  estimate on the tilted copy against the estimate on the untilted copy, rotated: the estimator
+  alone), the absolute error (against the nominal up: also whatever the capture's own tilt is),
+  the no_structure rate, the methods used and CPU seconds per estimate;
+- the reliability of the confidence: every tilted copy estimated again with min_confidence 0, its
+  confidence against whether its error (equivariance where the untilted copy has an estimate,
+  else absolute) is below the estimator's tolerance, as a table and a PNG diagram
+  (bench/results/align_reliability.png), and what each min_confidence keeps;
+- HorizonNet's tilted demo made upright, against HorizonNet's own aligned output.
 Speed: decode + estimate of one file, CPU seconds on one thread (the per-core cost), median over
-interleaved rounds, at 1024x512 and 4096x2048.
+interleaved rounds, at 2048x1024 (the budget: 1 s) and 4096x2048.
 """
 
 from __future__ import annotations
 
 import functools
+import io
 import math
+import time
 from pathlib import Path
 
+import cv2
 import numpy as np
+from matplotlib.figure import Figure
 
+from puffin4m.engine.config import AlignConfig
 from puffin4m.geometry.camera import WORLD_UP, rot_x, rot_y
 from puffin4m.imaging import alignment, synth
 from puffin4m.imaging.panorama_io import probe, read_panorama
 from puffin4m.stages.align import upright_panorama
 
-from .common import interleaved, median, table, verdict
+from .common import RESULTS_DIR, interleaved, median, table, verdict
 from .panoramas import bench_panorama
 
 SHARED = Path("/work/shared/panoramas")
 MAX_TILT_DEG = 60.0
-SPEED_WIDTHS = (1024, 4096)
-SPEED_TARGET_S = {1024: 1.0, 4096: 3.0}
+SPEED_WIDTHS = (2048, 4096)
+SPEED_TARGET_S = {2048: 1.0, 4096: 3.0}
 SYNTHETIC_TARGET = {"median": 0.2, "p95": 0.5}
-REAL_TARGET_MEDIAN = 0.3
-# the shared panoramas by kind of scene: lines are expected in indoor and built ones only
+SET_WIDTH = 2048
+TILT_BINS = ((0, 15), (15, 30), (30, 45), (45, 60))
+TILT_LABELS = [f"{low}-{high}" for low, high in TILT_BINS]
+BUILT_TARGET = {"median": 0.1, "p90": 0.3}  # equivariance, degrees
+HORIZON_TARGET = 0.3  # degrees
+RELIABILITY_BINS = 5
+SELECTION_THRESHOLDS = (0.0, 0.3, 0.5, 0.7, 0.9)
+ABBREVIATIONS = {alignment.METHOD: "L", alignment.HORIZON_METHOD: "H"}
+# the shared panoramas by class of scene: lines are expected in indoor and built ones, a horizon
+# (sea, lake shore, flat land) in "horizon" ones, neither for sure in "natural" ones
+CLASSES = ("indoor", "built", "horizon", "natural")
 SCENES = {
     "horizonnet_demo_aligned_indoor.png": "indoor",
     "lgtnet_demo_bathroom_indoor.png": "indoor",
@@ -42,12 +63,12 @@ SCENES = {
     "aframe_louvre_outdoor_night.jpg": "built",
     "polyhaven_venice_sunset_1k.hdr": "built",
     "polyhaven_pedestrian_overpass_1k.hdr": "built",
-    "aframe_lake_outdoor.jpg": "natural",
+    "aframe_lake_outdoor.jpg": "horizon",
+    "polyhaven_blouberg_sunrise_2_1k.hdr": "horizon",
+    "polyhaven_quarry_01_1k.hdr": "horizon",
     "aframe_puydesancy_outdoor.jpg": "natural",
     "pannellum_examplepano_jordanpond_outdoor.jpg": "natural",
-    "polyhaven_blouberg_sunrise_2_1k.hdr": "natural",
     "polyhaven_moonless_golf_1k.hdr": "natural",
-    "polyhaven_quarry_01_1k.hdr": "natural",
     "polyhaven_spruit_sunrise_1k.hdr": "natural",
 }
 
@@ -115,98 +136,297 @@ def synthetic_accuracy(quick: bool) -> dict:
     return {"width": width, "errors_deg": errors, "stats": results, "pass": passed}
 
 
-def real_accuracy(quick: bool) -> dict:
-    """Errors on the shared panoramas rotated by random tilts, per file and per kind of scene."""
-    rng = np.random.default_rng(4)
-    tilts = 2 if quick else 8
-    per_file, by_kind = {}, {kind: {"nominal": [], "own": []} for kind in set(SCENES.values())}
+def tilted_copies(rng: np.random.Generator, per_bin: int) -> list[np.ndarray]:
+    """R_align of the tilted copies of one panorama: `per_bin` per tilt bin, towards random
+    azimuths, with random headings."""
+    rotations = []
+    for low, high in TILT_BINS:
+        for _ in range(per_bin):
+            tilt = math.radians(rng.uniform(low, high))
+            azimuth, heading = rng.uniform(0, 2 * math.pi, 2)
+            rotations.append(rot_y(azimuth) @ rot_x(tilt) @ rot_y(heading - azimuth))
+    return rotations
+
+
+def bench_copy(rgb: np.ndarray) -> np.ndarray:
+    """The panorama at SET_WIDTH (area-averaged down, or cubic up from a 1k file)."""
+    if rgb.shape[1] == SET_WIDTH:
+        return rgb
+    interpolation = cv2.INTER_AREA if rgb.shape[1] > SET_WIDTH else cv2.INTER_CUBIC
+    return cv2.resize(rgb, (SET_WIDTH, SET_WIDTH // 2), interpolation=interpolation)
+
+
+def timed_estimate(rgb: np.ndarray, settings: AlignConfig) -> tuple[alignment.Gravity, float]:
+    start = time.process_time()
+    gravity = alignment.estimate_gravity(rgb, settings)
+    return gravity, time.process_time() - start
+
+
+def tilted_set(quick: bool) -> list[dict]:
+    """Every estimate on the real tilted set (module docstring), one record per tilted copy."""
+    rng = np.random.default_rng(15)
+    unfiltered = AlignConfig(min_confidence=0.0)
+    records = []
     for name, kind in SCENES.items():
+        rotations = tilted_copies(rng, 2)  # drawn in full either way: --quick uses a subset
         if not (SHARED / name).is_file():
             continue
-        rgb = read_panorama(SHARED / name).rgb
-        own = alignment.estimate_gravity(rgb).up
-        nominal, relative = [], []
-        for _ in range(tilts):
-            rotation = random_tilt(rng)
-            up = alignment.estimate_gravity(upright_panorama(rgb, rotation.T)).up
-            nominal.append(error_deg(up, rotation.T @ WORLD_UP))
-            relative.append(math.nan if own is None else error_deg(up, rotation.T @ own))
-        per_file[name] = {
-            "kind": kind,
-            "nominal_deg": nominal,
-            "own_deg": relative,
-            "untilted_tilt_deg": error_deg(own, WORLD_UP),
-        }
-        by_kind[kind]["nominal"] += nominal
-        by_kind[kind]["own"] += relative
-    if not per_file:
+        base = bench_copy(read_panorama(SHARED / name).rgb)
+        own, _ = timed_estimate(base, AlignConfig())
+        for index, rotation in enumerate(rotations):
+            if quick and index % 2:
+                continue
+            image = upright_panorama(base, rotation.T)  # its R_align is `rotation`
+            gravity, seconds = timed_estimate(image, AlignConfig())
+            loose = alignment.estimate_gravity(image, unfiltered)
+            own_up = None if own.up is None else rotation.T @ own.up
+            records.append(
+                {
+                    "name": name,
+                    "kind": kind,
+                    "tilt_deg": error_deg(rotation.T @ WORLD_UP, WORLD_UP),
+                    "bin": index // 2,
+                    "status": gravity.status,
+                    "method": gravity.method,
+                    "confidence": gravity.confidence,
+                    "seconds": seconds,
+                    "absolute_deg": error_deg(gravity.up, rotation.T @ WORLD_UP),
+                    "equivariance_deg": math.nan
+                    if own_up is None
+                    else error_deg(gravity.up, own_up),
+                    "loose_confidence": loose.confidence,
+                    "loose_method": loose.method,
+                    "loose_error_deg": error_deg(
+                        loose.up, rotation.T @ WORLD_UP if own_up is None else own_up
+                    ),
+                }
+            )
+    return records
+
+
+def _percentiles(values: list[float]) -> tuple[float, float]:
+    found = [v for v in values if not math.isnan(v)]
+    if not found:
+        return math.nan, math.nan
+    return float(np.median(found)), float(np.percentile(found, 90))
+
+
+def real_accuracy(quick: bool) -> dict:
+    """The bench table of the real tilted set per scene class and tilt bin, and the targets."""
+    records = tilted_set(quick)
+    if not records:
         print(f"real panoramas: {SHARED} is absent, skipped")
         return {}
-    rows = []
-    for name, entry in per_file.items():
-        nominal, relative = _stats(entry["nominal_deg"]), _stats(entry["own_deg"])
+    rows, cells = [], {}
+    groups = [(kind, b) for kind in CLASSES for b in range(len(TILT_BINS))]
+    groups += [(kind, None) for kind in CLASSES] + [("built+indoor", None)]
+    for kind, b in groups:
+        kinds = ("built", "indoor") if kind == "built+indoor" else (kind,)
+        chosen = [r for r in records if r["kind"] in kinds and (b is None or r["bin"] == b)]
+        if not chosen:
+            continue
+        equivariance = _percentiles([r["equivariance_deg"] for r in chosen])
+        absolute = _percentiles([r["absolute_deg"] for r in chosen])
+        methods = sorted({r["method"] for r in chosen if r["status"] == "ok"})
+        cell = {
+            "count": len(chosen),
+            "equivariance_median_p90": equivariance,
+            "absolute_median_p90": absolute,
+            "no_structure_rate": float(np.mean([r["status"] != "ok" for r in chosen])),
+            "seconds_median": median(r["seconds"] for r in chosen),
+            "methods": methods,
+        }
+        cells[f"{kind} {'all' if b is None else TILT_LABELS[b]}"] = cell
         rows.append(
             [
-                name,
-                entry["kind"],
-                f"{nominal['ok']}/{nominal['count']}",
-                _cell(entry["untilted_tilt_deg"]),
-                _cell(nominal.get("median")),
-                _cell(nominal.get("max")),
-                _cell(relative.get("median")),
+                kind,
+                "all" if b is None else TILT_LABELS[b],
+                len(chosen),
+                _cell(equivariance[0], 3),
+                _cell(equivariance[1], 3),
+                _cell(absolute[0], 3),
+                _cell(absolute[1], 3),
+                f"{cell['no_structure_rate']:.2f}",
+                f"{cell['seconds_median']:.2f}",
+                ",".join(ABBREVIATIONS[m] for m in methods) or "-",
             ]
         )
-    structured = by_kind["indoor"]["nominal"] + by_kind["built"]["nominal"]
-    summary = {
-        kind: {"nominal": _stats(v["nominal"]), "own": _stats(v["own"])}
-        for kind, v in by_kind.items()
-    }
-    summary["indoor+built"] = {
-        "nominal": _stats(structured),
-        "own": _stats(by_kind["indoor"]["own"] + by_kind["built"]["own"]),
-    }
-    target = summary["indoor+built"]["nominal"].get("median", math.inf)
+    structured = cells["built+indoor all"]
+    median_eq, p90_eq = structured["equivariance_median_p90"]
+    passed = median_eq <= BUILT_TARGET["median"] and p90_eq <= BUILT_TARGET["p90"]
     print(
         table(
-            ["panorama", "kind", "ok", "untilted tilt", "median deg", "max deg", "median vs own"],
+            [
+                "scenes",
+                "tilt deg",
+                "n",
+                "equi med",
+                "equi p90",
+                "abs med",
+                "abs p90",
+                "no_structure",
+                "s/pano",
+                "methods",
+            ],
             rows,
-            f"real panoramas x {tilts} random tilts 0-{MAX_TILT_DEG:.0f} deg (errors against "
-            "the nominal up; 'vs own': against the estimate on the untilted file)",
+            f"real tilted set, {SET_WIDTH}x{SET_WIDTH // 2} copies, errors in degrees (equi: "
+            "against the rotated estimate on the untilted copy; abs: against the nominal up); "
+            "methods: L lines, H horizon",
+            left=2,
         )
     )
+    print(
+        f"built+indoor equivariance: median {median_eq:.3f}, p90 {p90_eq:.3f} deg: target "
+        f"median <= {BUILT_TARGET['median']}, p90 <= {BUILT_TARGET['p90']}: {verdict(passed)}"
+    )
+    horizon = [r for r in records if r["kind"] == "horizon"]
+    horizon_ok = [r["absolute_deg"] for r in horizon if r["status"] == "ok"]
+    within = sum(e <= HORIZON_TARGET for e in horizon_ok)
+    print(
+        f"horizon scenes: {len(horizon_ok)}/{len(horizon)} aligned, {within} of them within "
+        f"{HORIZON_TARGET} deg of the nominal up"
+    )
+    print()
+    reliability = confidence_reliability(records)
+    return {
+        "width": SET_WIDTH,
+        "records": records,
+        "cells": cells,
+        "reliability": reliability,
+        "pass": bool(passed),
+    }
+
+
+def confidence_reliability(records: list[dict]) -> dict:
+    """Predicted against actual: per confidence bin the share of estimates within the tolerance,
+    and what each min_confidence keeps; the diagram as a PNG in bench/results."""
+    tolerance = math.degrees(alignment.TOLERANCE)
+    scored = [r for r in records if not math.isnan(r["loose_error_deg"])]
+    confidence = np.array([r["loose_confidence"] for r in scored])
+    within = np.array([r["loose_error_deg"] <= tolerance for r in scored])
+    edges = np.linspace(0.0, 1.0, RELIABILITY_BINS + 1)
+    index = np.clip(np.digitize(confidence, edges) - 1, 0, RELIABILITY_BINS - 1)
+    bins = []
+    for b in range(RELIABILITY_BINS):
+        members = index == b
+        if members.any():
+            bins.append(
+                {
+                    "range": (float(edges[b]), float(edges[b + 1])),
+                    "count": int(members.sum()),
+                    "mean_confidence": float(confidence[members].mean()),
+                    "within_tolerance": float(within[members].mean()),
+                }
+            )
+    print(
+        table(
+            ["confidence", "n", "mean predicted", f"share within {tolerance:g} deg"],
+            [
+                [
+                    f"{b['range'][0]:.1f}-{b['range'][1]:.1f}",
+                    b["count"],
+                    f"{b['mean_confidence']:.2f}",
+                    f"{b['within_tolerance']:.2f}",
+                ]
+                for b in bins
+            ],
+            f"confidence reliability over {len(scored)} estimates (min_confidence 0)",
+        )
+    )
+    selection = []
+    for threshold in SELECTION_THRESHOLDS:
+        kept = [r["loose_error_deg"] for r in scored if r["loose_confidence"] >= threshold]
+        selection.append(
+            {
+                "min_confidence": threshold,
+                "kept": len(kept),
+                "median_deg": _percentiles(kept)[0],
+                "p90_deg": _percentiles(kept)[1],
+            }
+        )
     print()
     print(
         table(
-            ["scenes", "ok", "median deg", "p95 deg", "median vs own"],
+            ["min_confidence", "kept", "median deg", "p90 deg"],
             [
                 [
-                    kind,
-                    f"{s['nominal']['ok']}/{s['nominal']['count']}",
-                    _cell(s["nominal"].get("median")),
-                    _cell(s["nominal"].get("p95")),
-                    _cell(s["own"].get("median")),
+                    f"{s['min_confidence']:g}",
+                    f"{s['kept']}/{len(scored)}",
+                    _cell(s["median_deg"], 3),
+                    _cell(s["p90_deg"], 3),
                 ]
-                for kind, s in summary.items()
+                for s in selection
             ],
-            f"by kind: target median <= {REAL_TARGET_MEDIAN} on indoor+built "
-            f"({verdict(target <= REAL_TARGET_MEDIAN)}); natural: that, or no_structure",
+            "what min_confidence selects",
         )
     )
-    return {
-        "tilts_per_file": tilts,
-        "files": per_file,
-        "summary": summary,
-        "pass": bool(target <= REAL_TARGET_MEDIAN),
-    }
+    path = RESULTS_DIR / "align_reliability.png"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(reliability_png(bins, scored, tolerance))
+    print(f"reliability diagram: {path}")
+    return {"bins": bins, "selection": selection, "png": str(path)}
 
 
-def _cell(value: float | None) -> str:
-    return "-" if value is None or math.isnan(value) else f"{value:.2f}"
+def reliability_png(bins: list[dict], scored: list[dict], tolerance: float) -> bytes:
+    """Left: share within the tolerance against mean confidence per bin (the diagonal is a
+    calibrated confidence); right: every estimate's error against its confidence."""
+    figure = Figure(figsize=(10, 4.5))
+    left, right = figure.subplots(1, 2)
+    left.plot([0, 1], [0, 1], color="grey", linestyle="--", label="calibrated")
+    left.plot(
+        [b["mean_confidence"] for b in bins],
+        [b["within_tolerance"] for b in bins],
+        marker="o",
+        label="estimates",
+    )
+    for b in bins:
+        left.annotate(
+            str(b["count"]),
+            (b["mean_confidence"], b["within_tolerance"]),
+            textcoords="offset points",
+            xytext=(4, -10),
+            fontsize=8,
+        )
+    left.set(
+        xlim=(0, 1),
+        ylim=(0, 1.02),
+        xlabel="predicted confidence",
+        ylabel=f"share with error < {tolerance:g} deg",
+        title="reliability",
+    )
+    left.legend(loc="upper left")
+    for method, marker in ((alignment.METHOD, "o"), (alignment.HORIZON_METHOD, "^")):
+        chosen = [r for r in scored if r["loose_method"] == method]
+        right.scatter(
+            [r["loose_confidence"] for r in chosen],
+            [max(r["loose_error_deg"], 1e-3) for r in chosen],
+            marker=marker,
+            s=16,
+            label=method,
+        )
+    right.axhline(tolerance, color="grey", linestyle="--")
+    right.set(
+        yscale="log",
+        xlim=(0, 1),
+        xlabel="predicted confidence",
+        ylabel="error, deg",
+        title="every estimate",
+    )
+    right.legend(loc="upper right")
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=100, bbox_inches="tight")
+    return buffer.getvalue()
+
+
+def _cell(value: float | None, digits: int = 2) -> str:
+    return "-" if value is None or math.isnan(value) else f"{value:.{digits}f}"
 
 
 def horizonnet_pair() -> dict:
-    """HorizonNet's tilted demo made upright vs HorizonNet's aligned output, up to yaw: the
-    mean absolute grey difference at the best yaw (a column shift), and each file's tilt."""
+    """HorizonNet's tilted demo against HorizonNet's own aligned output: the angle between our
+    vertical and HorizonNet's (our estimate on their upright copy, whose up is theirs), our tilt
+    of the tilted file, and, made upright by us, the mean absolute grey difference from theirs at
+    the best yaw (a column shift)."""
     tilted_path, aligned_path = (
         SHARED / "horizonnet_demo_tilted_indoor.png",
         SHARED / "horizonnet_demo_aligned_indoor.png",
@@ -214,7 +434,12 @@ def horizonnet_pair() -> dict:
     if not tilted_path.is_file():
         return {}
     source, reference = read_panorama(tilted_path).rgb, read_panorama(aligned_path).rgb
-    gravity = alignment.estimate_gravity(source)
+    gravity, theirs = alignment.estimate_gravity(source), alignment.estimate_gravity(reference)
+    if gravity.status != "ok" or theirs.status != "ok":
+        print(
+            f"HorizonNet demo: {gravity.status} / {theirs.status}: {gravity.reason or theirs.reason}"
+        )
+        return {"status": [gravity.status, theirs.status]}
     upright = upright_panorama(source, gravity.rotation)
     grey = lambda image: image.astype(float).mean(axis=2)
     spectrum = np.fft.rfft(grey(upright), axis=1) * np.conj(np.fft.rfft(grey(reference), axis=1))
@@ -223,17 +448,19 @@ def horizonnet_pair() -> dict:
     difference = lambda image: float(np.abs(grey(image) - shifted).mean())
     results = {
         "estimated_tilt_deg": math.degrees(gravity.tilt),
+        "confidence": gravity.confidence,
+        "against_horizonnet_deg": math.degrees(theirs.tilt),
         "yaw_shift_px": shift,
         "difference_upright": difference(upright),
         "difference_tilted": difference(source),
-        "tilt_left_in_reference_deg": math.degrees(alignment.estimate_gravity(reference).tilt),
     }
     print(
-        f"HorizonNet demo: estimated tilt {results['estimated_tilt_deg']:.2f} deg; made "
-        f"upright, it differs from HorizonNet's aligned output by "
-        f"{results['difference_upright']:.2f} grey levels on average at the best yaw "
-        f"({shift} px), against {results['difference_tilted']:.2f} as captured; HorizonNet's "
-        f"output is {results['tilt_left_in_reference_deg']:.2f} deg from upright by our estimate"
+        f"HorizonNet demo: our vertical is {results['against_horizonnet_deg']:.3f} deg from "
+        f"HorizonNet's (our tilt of their aligned output); tilted file: tilt "
+        f"{results['estimated_tilt_deg']:.2f} deg, confidence {gravity.confidence:.2f}; made "
+        f"upright it differs from their output by {results['difference_upright']:.2f} grey "
+        f"levels at the best yaw ({shift} px), against {results['difference_tilted']:.2f} as "
+        "captured"
     )
     return results
 

@@ -5,6 +5,7 @@ import dataclasses
 import json
 import math
 
+import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
@@ -13,7 +14,15 @@ from puffin4m.engine import tables
 from puffin4m.engine.config import AlignConfig, PipelineConfig, RunConfig, load_config
 from puffin4m.engine.layout import Layout
 from puffin4m.engine.stage import Inputs
-from puffin4m.geometry.camera import WORLD_UP, Camera, camera_to_world, gravity_in_camera
+from puffin4m.geometry.camera import (
+    WORLD_UP,
+    Camera,
+    camera_to_world,
+    direction_to_equirect,
+    equirect_directions,
+    gravity_in_camera,
+    rot_x,
+)
 from puffin4m.imaging import alignment, synth
 from puffin4m.imaging.panorama_io import read_panorama, write_image
 from puffin4m.pipeline import run_stage
@@ -113,8 +122,90 @@ def test_scenes_without_structure_say_so(name):
     )
     gravity = alignment.estimate_gravity(image)
     assert gravity.status == "no_structure" and gravity.reason
+    assert "vanishing point" in gravity.reason and "no horizon circle" in gravity.reason
     assert gravity.rotation is None and gravity.up is None and gravity.tilt is None
     assert gravity.confidence < AlignConfig().min_confidence
+
+
+def sky_over_ground(width: int, up: np.ndarray, dip_deg: float = 0.0, seed: int = 0):
+    """A (width/2, width, 3) uint8 panorama: bright sky above the circle of latitude `dip_deg`
+    about `up` (in the panorama's frame), darker ground or water below, mild noise."""
+    directions = equirect_directions(width, width // 2)
+    latitude = np.degrees(np.arcsin(np.clip(directions @ up, -1.0, 1.0)))
+    sky = latitude > dip_deg
+    grey = np.where(sky, 190.0 + 0.4 * latitude, 90.0 - 0.2 * latitude)
+    grey += np.random.default_rng(seed).normal(0.0, 2.0, grey.shape)
+    grey = np.clip(grey, 0, 255).astype(np.uint8)
+    return np.ascontiguousarray(np.repeat(grey[..., None], 3, axis=2))
+
+
+def draw_family(image: np.ndarray, vanishing: np.ndarray, count: int, seed: int) -> None:
+    """Draw `count` dark segments 8-20 degrees long whose great circles pass through
+    `vanishing`, at random places away from it (in place)."""
+    rng = np.random.default_rng(seed)
+    height, width = image.shape[:2]
+    drawn = 0
+    while drawn < count:
+        middle = rng.normal(size=3)
+        middle /= np.linalg.norm(middle)
+        if abs(middle @ vanishing) > 0.5:
+            continue
+        along = vanishing - (vanishing @ middle) * middle
+        along /= np.linalg.norm(along)
+        angle = np.radians(rng.uniform(8, 20)) * np.linspace(-0.5, 0.5, 200)[:, None]
+        u, v = direction_to_equirect(middle * np.cos(angle) + along * np.sin(angle), width, height)
+        if np.abs(np.diff(u)).max() > width / 2:  # crosses the seam
+            continue
+        points = np.round(np.stack([u, v], axis=-1) * 16).astype(np.int32)
+        cv2.polylines(image, [points], False, (30, 30, 30), 3, cv2.LINE_AA, shift=4)
+        drawn += 1
+
+
+TILT = camera_to_world(12 * DEG, -20 * DEG, 0.7)  # a tilted panorama's R_align
+TRUE_UP = TILT.T @ WORLD_UP  # world up in its frame
+
+
+def test_one_vertical_family_aligns_to_its_vanishing_point():
+    image = sky_over_ground(1024, TRUE_UP, -15.0)
+    draw_family(image, TRUE_UP, 60, seed=1)
+    gravity = alignment.estimate_gravity(image)
+    assert gravity.status == "ok" and gravity.method == alignment.METHOD
+    assert angle_deg(gravity.up, TRUE_UP) < 0.1
+
+
+def test_two_leaning_vertical_families_are_no_structure():
+    """Two equal families of near-vertical lines 3 degrees apart: either could be the vertical,
+    so the estimate is not trusted (the same image with one family aligns, above)."""
+    image = sky_over_ground(1024, TRUE_UP, -15.0)
+    draw_family(image, TRUE_UP, 60, seed=1)
+    draw_family(image, rot_x(3 * DEG) @ TRUE_UP, 60, seed=2)
+    gravity = alignment.estimate_gravity(image)
+    assert gravity.status == "no_structure" and gravity.up is None
+    assert "vertical confidence" in gravity.reason
+    assert gravity.confidence < AlignConfig().min_confidence
+
+
+def test_too_few_vertical_lines_are_no_structure():
+    image = sky_over_ground(1024, TRUE_UP, -15.0)
+    draw_family(image, TRUE_UP, 12, seed=1)
+    gravity = alignment.estimate_gravity(image)
+    assert gravity.status == "no_structure" and gravity.up is None
+    assert f"segments through the vertical (need {AlignConfig().min_lines})" in gravity.reason
+
+
+@pytest.mark.parametrize("dip", [0.0, -1.1])  # a sea horizon; a lake's far shore, a little below
+def test_a_horizon_circle_aligns_a_scene_without_lines(dip):
+    gravity = alignment.estimate_gravity(sky_over_ground(2048, TRUE_UP, dip, seed=3))
+    assert gravity.status == "ok" and gravity.method == alignment.HORIZON_METHOD
+    assert angle_deg(gravity.up, TRUE_UP) < 0.1
+    assert gravity.confidence >= AlignConfig().min_confidence
+    assert gravity.vertical_lines >= alignment.HORIZON_MIN_SEGMENTS
+
+
+def test_a_horizon_far_from_the_equator_is_not_taken():
+    """A sky/ground edge 10 degrees below the equator is not a horizon (a ridge, a near shore)."""
+    gravity = alignment.estimate_gravity(sky_over_ground(2048, TRUE_UP, -10.0, seed=3))
+    assert gravity.status == "no_structure" and "no horizon circle" in gravity.reason
 
 
 def test_upright_panorama_inverts_a_tilt():

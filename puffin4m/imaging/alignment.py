@@ -89,7 +89,7 @@ HORIZON_MAX_DIP = np.deg2rad(1.5)  # the horizon is at most this far below (or a
 HORIZON_MIN_COVER = np.deg2rad(120.0)  # azimuth range a horizon must span
 HORIZON_COVER_BIN = np.deg2rad(10.0)  # azimuth bins the span is counted in
 HORIZON_MIN_SEGMENTS = 8  # segments a horizon is made of, at least
-HORIZON_RIVAL = np.deg2rad(0.5)  # circles whose axes differ by more than this are rivals
+HORIZON_RIVAL = np.deg2rad(2.0)  # circles whose axes differ by more than this are rivals
 HORIZON_TRIALS = 1000  # RANSAC samples (seeded: the estimate is deterministic)
 MAX_TILT = np.deg2rad(75.0)  # horizon axes tried lie this close to the panorama's own up
 
@@ -172,11 +172,20 @@ def face_cameras(analysis_width: int) -> list[Camera]:
 
 def pixel_directions(camera: Camera, points: np.ndarray) -> np.ndarray:
     """Unit panorama-frame directions (..., 3) of sub-pixel view coordinates (..., 2), through the
-    camera's own rays (rays are affine in pixel coordinates)."""
-    rays = camera.world_rays()
-    origin, step_x, step_y = rays[0, 0], rays[0, 1] - rays[0, 0], rays[1, 0] - rays[0, 0]
-    d = origin + points[..., :1] * step_x + points[..., 1:] * step_y
-    return d / np.linalg.norm(d, axis=-1, keepdims=True)
+    camera's ray convention (docs/conventions.md): d = R @ ((x - w/2) / f, (y - h/2) / f, 1)."""
+    f = camera.focal
+    rays = (
+        np.concatenate(
+            [
+                (points[..., :1] - camera.width / 2) / f,
+                (points[..., 1:] - camera.height / 2) / f,
+                np.ones(points.shape[:-1] + (1,)),
+            ],
+            axis=-1,
+        )
+        @ camera.rotation.T
+    )
+    return rays / np.linalg.norm(rays, axis=-1, keepdims=True)
 
 
 def great_circles(endpoints: np.ndarray) -> Segments:
@@ -374,7 +383,7 @@ def refine_vertical(segments: Segments, direction: np.ndarray) -> tuple[np.ndarr
 
 class Circle:
     """A circle on the unit sphere, {p : axis . p = offset}, as skimage.measure.ransac fits
-    models: data rows are (point, normal of the point's segment), (N, 6)."""
+    models to segments: a data row is a segment's two ends, its midpoint and its normal, (N, 12)."""
 
     def __init__(self, axis: np.ndarray | None, offset: float = 0.0):
         self.axis, self.offset = axis, offset
@@ -384,8 +393,8 @@ class Circle:
 
     @classmethod
     def from_estimate(cls, data: np.ndarray) -> Circle:
-        """The least-squares plane through the points (falsy when they are collinear)."""
-        points = data[:, :3]
+        """The least-squares plane through the segments' points (falsy if they are collinear)."""
+        points = data[:, :9].reshape(-1, 3)
         centre = points.mean(axis=0)
         values, vectors = np.linalg.eigh((points - centre).T @ (points - centre))
         if values[1] <= 1e-12 * max(values[2], 1e-300):
@@ -394,9 +403,10 @@ class Circle:
         return cls(axis, float(centre @ axis))
 
     def residuals(self, data: np.ndarray) -> np.ndarray:
-        """How far each point is off the circle; 1 where its segment does not run along it."""
-        off = np.abs(data[:, :3] @ self.axis - self.offset)
-        turn = np.linalg.norm(np.cross(data[:, 3:], self.axis), axis=-1)
+        """How far each segment's farthest point is off the circle; 1 where the segment does not
+        run along it (its normal is not near the axis)."""
+        off = np.abs(data[:, :9].reshape(-1, 3, 3) @ self.axis - self.offset).max(axis=1)
+        turn = np.linalg.norm(np.cross(data[:, 9:], self.axis), axis=-1)
         return np.where(turn < abs(self.offset) + np.sin(HORIZON_TURN), off, 1.0)
 
     def plausible(self) -> bool:
@@ -419,16 +429,30 @@ def sample_arcs(segments: Segments, spacing: float) -> tuple[np.ndarray, np.ndar
     return middle * np.cos(angle) + tangent * np.sin(angle), owner
 
 
-def fit_circle(data: np.ndarray) -> tuple[Circle, np.ndarray] | None:
-    """The circle most points support (ransac, seeded) and its inliers; None when none does."""
-    if len(data) < 3:
+def circle_data(segments: Segments) -> np.ndarray:
+    """The (N, 12) rows Circle fits: both ends, the midpoint, the normal of every segment."""
+    half = (segments.lengths / 2)[:, None]
+    tangent = np.cross(segments.normals, segments.midpoints)
+    ends = [segments.midpoints * np.cos(half) + sign * tangent * np.sin(half) for sign in (-1, 1)]
+    return np.concatenate([ends[0], segments.midpoints, ends[1], segments.normals], axis=1)
+
+
+def fit_circle(data: np.ndarray, lengths: np.ndarray) -> tuple[Circle, np.ndarray] | None:
+    """The circle the longest total of segments runs along (ransac over pairs of segments,
+    seeded; each segment's row is repeated once per HORIZON_SPACING of its length, so that both
+    the samples and the count favour long ones) and its inlier segments (N,) bool; None when no
+    plausible circle is found."""
+    if len(data) < 2:
         return None
+    owner = np.repeat(
+        np.arange(len(data)), np.maximum(np.round(lengths / HORIZON_SPACING), 1).astype(int)
+    )
     with warnings.catch_warnings():  # "model is not valid": no circle is a horizon, said below
         warnings.simplefilter("ignore", UserWarning)
         model, inliers = ransac(
-            data,
+            data[owner],
             Circle,
-            3,
+            2,
             np.sin(HORIZON_BAND),
             is_model_valid=lambda model, *_: model.plausible(),
             max_trials=HORIZON_TRIALS,
@@ -436,7 +460,7 @@ def fit_circle(data: np.ndarray) -> tuple[Circle, np.ndarray] | None:
         )
     if model is None or not model or inliers is None or not model.plausible():
         return None
-    return model, inliers
+    return model, np.isin(np.arange(len(data)), owner[inliers])
 
 
 def find_horizon(segments: Segments) -> Horizon | None:
@@ -447,37 +471,36 @@ def find_horizon(segments: Segments) -> Horizon | None:
         (segments.lengths >= HORIZON_MIN_SEGMENT)
         & (np.abs(segments.normals @ WORLD_UP) > np.cos(MAX_TILT))
     )
-    points, owner = sample_arcs(long, HORIZON_SPACING)
-    data = np.concatenate([points, long.normals[owner]], axis=1)
-    found = fit_circle(data)
-    if found is None:
+    data = circle_data(long)
+    found = fit_circle(data, long.lengths)
+    if found is None or found[1].sum() < HORIZON_MIN_SEGMENTS:
         return None
     circle, inliers = found
     axis = circle.axis
+    points, _ = sample_arcs(long.subset(inliers), HORIZON_SPACING)
     ring = np.cross(axis, np.eye(3)[np.argmin(np.abs(axis))])
     ring /= np.linalg.norm(ring)
-    p = points[inliers]
-    azimuth = np.arctan2(p @ np.cross(axis, ring), p @ ring)
-    cover = np.unique(((azimuth + np.pi) // HORIZON_COVER_BIN).astype(int)).size * HORIZON_COVER_BIN
-    members = np.unique(owner[inliers])
-    if cover < HORIZON_MIN_COVER or members.size < HORIZON_MIN_SEGMENTS:
+    azimuth = np.arctan2(points @ np.cross(axis, ring), points @ ring)
+    bins = np.unique(((azimuth + np.pi) // HORIZON_COVER_BIN).astype(int))
+    cover = bins.size * HORIZON_COVER_BIN
+    if cover < HORIZON_MIN_COVER:
         return None
     # the axis' standard deviation: the robust spread of the points off the plane over the root
     # of the plane fit's curvature in its weakest direction, counting each segment as two
     # independent points (points along one segment share its error)
-    centred = p - p.mean(axis=0)
-    curvature = np.linalg.eigvalsh(centred.T @ centred)[1] * 2 * members.size / len(p)
-    spread = 1.4826 * np.median(np.abs(p @ axis - circle.offset))
-    support = float(inliers.sum() * HORIZON_SPACING)
-    rival = fit_circle(data[~np.isin(owner, members)])
+    centred = points - points.mean(axis=0)
+    curvature = np.linalg.eigvalsh(centred.T @ centred)[1] * 2 * inliers.sum() / len(points)
+    spread = 1.4826 * np.median(np.abs(points @ axis - circle.offset))
+    support = float(long.lengths[inliers].sum())
+    rival = fit_circle(data[~inliers], long.lengths[~inliers])
     rival_support = 0.0
     if rival is not None and np.arccos(min(1.0, rival[0].axis @ axis)) > HORIZON_RIVAL:
-        rival_support = float(rival[1].sum() * HORIZON_SPACING)
+        rival_support = float(long.lengths[~inliers][rival[1]].sum())
     return Horizon(
         axis,
         float(np.arcsin(circle.offset)),
         float(cover),
-        int(members.size),
+        int(inliers.sum()),
         support,
         float(spread / np.sqrt(max(curvature, 1e-300))),
         rival_support / support,
