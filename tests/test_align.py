@@ -348,7 +348,10 @@ def test_real_indoor_panoramas_tilted_by_known_rotations(shared_panoramas, name,
     assert angle_deg(tilted_gravity.up, rotation.T @ upright.up) < 0.4
 
 
-def test_a_natural_scene_says_no_structure(shared_panoramas):
+def test_a_lake_panorama_is_levelled_by_its_far_shore(shared_panoramas):
+    """The lake's far waterline (about a degree below the horizon at every heading) is a circle
+    of constant latitude: its axis is the up of the panorama, which was captured level."""
     lake = read_panorama(shared_panoramas / "aframe_lake_outdoor.jpg").rgb
     gravity = alignment.estimate_gravity(lake)
-    assert gravity.status == "no_structure" and gravity.rotation is None
+    assert gravity.status == "ok" and gravity.method == alignment.HORIZON_METHOD
+    assert math.degrees(gravity.tilt) < 0.3

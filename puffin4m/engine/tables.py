@@ -281,9 +281,9 @@ ALIGNMENTS = pa.schema(
         _field(
             "confidence",
             pa.float64(),
-            "in [0, 1]: the probability that the gravity error is "
-            "below 0.5 degrees given the vertical segments' residuals, times 1 - the support of "
-            "a rival near-vertical line family over the vertical's; 0 when no vertical was found",
+            "in [0, 1]: the probability that the gravity error is below 0.5 degrees given the "
+            "fit's residuals, times 1 - the support of a rival (line family or horizon circle) "
+            "over the estimate's; 0 when nothing was found",
         ),
         _field(
             "uncertainty",
@@ -292,8 +292,18 @@ ALIGNMENTS = pa.schema(
             "rad",
         ),
         _field("lines", pa.int32(), "line segments found on the sphere"),
-        _field("vertical_lines", pa.int32(), "segments through the vertical vanishing point"),
-        _field("method", pa.string(), "estimator name"),
+        _field(
+            "vertical_lines",
+            pa.int32(),
+            "segments through the vertical vanishing point (lsd-sphere-vp) or along the horizon "
+            "circle (horizon-circle)",
+        ),
+        _field(
+            "method",
+            pa.string(),
+            "what the estimate rests on: lsd-sphere-vp (vertical lines) or horizon-circle (a "
+            "horizon of constant latitude)",
+        ),
         _field("method_version", pa.string(), "estimator version"),
         _field(
             "aligned_file",

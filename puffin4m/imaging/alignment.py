@@ -78,7 +78,7 @@ MIN_STRATIFICATION = 0.1  # scenes stratified less about every direction have no
 TOLERANCE = np.deg2rad(0.5)  # confidence: probability that the error is below this
 UNCERTAINTY_FLOOR = {
     METHOD: np.deg2rad(0.05),
-    HORIZON_METHOD: np.deg2rad(0.1),
+    HORIZON_METHOD: np.deg2rad(0.3),  # a shore's dip varies, a far edge is never quite level
 }  # added in quadrature
 UNCERTAINTY_SCALE = {METHOD: 1.0, HORIZON_METHOD: 1.0}  # fitted standard deviation to actual
 HORIZON_MIN_SEGMENT = np.deg2rad(2.0)  # segments shorter than this do not vote for a horizon
@@ -334,17 +334,20 @@ def stratification(thumbnail: np.ndarray, axes: np.ndarray) -> np.ndarray:
     return explained.mean(axis=1)
 
 
-def vertical_candidates(
-    points: list[VanishingPoint], thumbnail: np.ndarray
-) -> list[VanishingPoint]:
-    """The vanishing points within AGREEMENT of the direction about which the panorama is most
-    stratified (over a grid), best supported first; none in a scene stratified about no
-    direction (noise, a uniform texture)."""
+def appearance_vertical(thumbnail: np.ndarray) -> np.ndarray | None:
+    """The direction (over a grid, sign arbitrary) about which the panorama is most stratified;
+    None in a scene stratified about no direction (noise, a uniform texture)."""
     grid = half_sphere_grid(APPEARANCE_SPACING)
     strata = stratification(thumbnail, grid)
-    if not points or strata.max() < MIN_STRATIFICATION:
+    return grid[np.argmax(strata)] if strata.max() >= MIN_STRATIFICATION else None
+
+
+def vertical_candidates(
+    points: list[VanishingPoint], appearance: np.ndarray | None
+) -> list[VanishingPoint]:
+    """The vanishing points within AGREEMENT of the appearance vertical, best supported first."""
+    if not points or appearance is None:
         return []
-    appearance = grid[np.argmax(strata)]
     agreeing = [p for p in points if abs(p.direction @ appearance) > np.cos(AGREEMENT)]
     return sorted(agreeing, key=lambda p: -p.support)
 
@@ -437,13 +440,17 @@ def circle_data(segments: Segments) -> np.ndarray:
     return np.concatenate([ends[0], segments.midpoints, ends[1], segments.normals], axis=1)
 
 
-def fit_circle(data: np.ndarray, lengths: np.ndarray) -> tuple[Circle, np.ndarray] | None:
+def fit_circle(
+    data: np.ndarray, lengths: np.ndarray, appearance: np.ndarray
+) -> tuple[Circle, np.ndarray] | None:
     """The circle the longest total of segments runs along (ransac over pairs of segments,
     seeded; each segment's row is repeated once per HORIZON_SPACING of its length, so that both
     the samples and the count favour long ones) and its inlier segments (N,) bool; None when no
-    plausible circle is found."""
+    plausible circle (Circle.plausible, with an axis within AGREEMENT of `appearance`) is
+    found."""
     if len(data) < 2:
         return None
+    valid = lambda model: model.plausible() and abs(model.axis @ appearance) > np.cos(AGREEMENT)
     owner = np.repeat(
         np.arange(len(data)), np.maximum(np.round(lengths / HORIZON_SPACING), 1).astype(int)
     )
@@ -454,25 +461,29 @@ def fit_circle(data: np.ndarray, lengths: np.ndarray) -> tuple[Circle, np.ndarra
             Circle,
             2,
             np.sin(HORIZON_BAND),
-            is_model_valid=lambda model, *_: model.plausible(),
+            is_model_valid=lambda model, *_: valid(model),
             max_trials=HORIZON_TRIALS,
             rng=0,
         )
-    if model is None or not model or inliers is None or not model.plausible():
+    if model is None or not model or inliers is None or not valid(model):
         return None
     return model, np.isin(np.arange(len(data)), owner[inliers])
 
 
-def find_horizon(segments: Segments) -> Horizon | None:
+def find_horizon(segments: Segments, appearance: np.ndarray | None) -> Horizon | None:
     """The horizon circle of the long segments that could lie along one (see the module
-    docstring), or None: no circle near the equator of a plausible axis, or one spanning less
-    than HORIZON_MIN_COVER of azimuth or made of fewer than HORIZON_MIN_SEGMENTS segments."""
+    docstring), or None: no circle near the equator of an axis within MAX_TILT of the panorama's
+    up and AGREEMENT of the appearance vertical (a curved rail or an arch is a circle too), or one
+    spanning less than HORIZON_MIN_COVER of azimuth or made of fewer than HORIZON_MIN_SEGMENTS
+    segments."""
+    if appearance is None:
+        return None
     long = segments.subset(
         (segments.lengths >= HORIZON_MIN_SEGMENT)
         & (np.abs(segments.normals @ WORLD_UP) > np.cos(MAX_TILT))
     )
     data = circle_data(long)
-    found = fit_circle(data, long.lengths)
+    found = fit_circle(data, long.lengths, appearance)
     if found is None or found[1].sum() < HORIZON_MIN_SEGMENTS:
         return None
     circle, inliers = found
@@ -492,7 +503,7 @@ def find_horizon(segments: Segments) -> Horizon | None:
     curvature = np.linalg.eigvalsh(centred.T @ centred)[1] * 2 * inliers.sum() / len(points)
     spread = 1.4826 * np.median(np.abs(points @ axis - circle.offset))
     support = float(long.lengths[inliers].sum())
-    rival = fit_circle(data[~inliers], long.lengths[~inliers])
+    rival = fit_circle(data[~inliers], long.lengths[~inliers], appearance)
     rival_support = 0.0
     if rival is not None and np.arccos(min(1.0, rival[0].axis @ axis)) > HORIZON_RIVAL:
         rival_support = float(long.lengths[~inliers][rival[1]].sum())
@@ -568,10 +579,10 @@ def upright(
     )
 
 
-def from_lines(segments: Segments, thumbnail: np.ndarray, settings: AlignConfig) -> Gravity:
+def from_lines(segments: Segments, appearance: np.ndarray | None, settings: AlignConfig) -> Gravity:
     """The vertical from the vanishing points (module docstring, steps 2-3)."""
     points = [p for p in vanishing_points(segments) if np.isfinite(p.uncertainty)]
-    candidates = vertical_candidates(points, thumbnail)
+    candidates = vertical_candidates(points, appearance)
     if not candidates:
         found = (
             f"none of {len(points)} vanishing points lies where the scene's appearance puts "
@@ -607,9 +618,11 @@ def from_lines(segments: Segments, thumbnail: np.ndarray, settings: AlignConfig)
     return upright(direction, confidence, sigma, len(segments), count, METHOD)
 
 
-def from_horizon(segments: Segments, settings: AlignConfig) -> Gravity:
+def from_horizon(
+    segments: Segments, appearance: np.ndarray | None, settings: AlignConfig
+) -> Gravity:
     """The up direction as the axis of the horizon circle (module docstring, step 4)."""
-    horizon = find_horizon(segments)
+    horizon = find_horizon(segments, appearance)
     if horizon is None:
         return no_structure("no horizon circle", len(segments), method=HORIZON_METHOD)
     confidence, sigma = confidence_of(HORIZON_METHOD, horizon.uncertainty, horizon.rival_share)
@@ -628,10 +641,11 @@ def estimate_gravity(rgb: np.ndarray, settings: AlignConfig = AlignConfig()) -> 
     """Gravity of one (H, W, 3) uint8 panorama: from its vertical lines, else from its horizon,
     else "no_structure" with both reasons (the confidence is the better attempt's)."""
     segments = detect_segments(analysis_grey(rgb, settings.analysis_width))
-    lines = from_lines(segments, appearance_thumbnail(rgb), settings)
+    appearance = appearance_vertical(appearance_thumbnail(rgb))
+    lines = from_lines(segments, appearance, settings)
     if lines.status == "ok":
         return lines
-    horizon = from_horizon(segments, settings)
+    horizon = from_horizon(segments, appearance, settings)
     if horizon.status == "ok":
         return horizon
     best = max(lines, horizon, key=lambda g: g.confidence)
