@@ -202,6 +202,22 @@ def test_a_horizon_circle_aligns_a_scene_without_lines(dip):
     assert gravity.vertical_lines >= alignment.HORIZON_MIN_SEGMENTS
 
 
+def test_min_confidence_selects_by_the_confidence():
+    image = sky_over_ground(2048, TRUE_UP, 0.0, seed=3)
+    gravity = alignment.estimate_gravity(image)
+    stricter = alignment.estimate_gravity(image, AlignConfig(min_confidence=0.99))
+    assert gravity.status == "ok" and gravity.confidence < 0.99
+    assert stricter.status == "no_structure" and stricter.up is None
+    assert stricter.confidence == pytest.approx(gravity.confidence)
+    assert f"horizon confidence {gravity.confidence:.2f} below 0.99" in stricter.reason
+
+
+def test_the_alignments_row_names_the_method_of_its_estimate():
+    gravity = alignment.estimate_gravity(sky_over_ground(2048, TRUE_UP, 0.0, seed=3))
+    row = align_stage.gravity_row("sea", "sea.jpg", gravity)
+    assert row["status"] == "ok" and row["method"] == alignment.HORIZON_METHOD
+
+
 def test_a_horizon_far_from_the_equator_is_not_taken():
     """A sky/ground edge 10 degrees below the equator is not a horizon (a ridge, a near shore)."""
     gravity = alignment.estimate_gravity(sky_over_ground(2048, TRUE_UP, -10.0, seed=3))
