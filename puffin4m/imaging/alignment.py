@@ -76,11 +76,12 @@ APPEARANCE_SPACING = np.deg2rad(5.0)  # directions tried for the most stratified
 AGREEMENT = np.deg2rad(45.0)  # the vertical lies this close to the most stratified direction
 MIN_STRATIFICATION = 0.1  # scenes stratified less about every direction have no appearance up
 TOLERANCE = np.deg2rad(0.5)  # confidence: probability that the error is below this
+# added in quadrature to the fitted standard deviation: what the fit cannot see (set so that
+# the bench's reliability diagram follows its diagonal)
 UNCERTAINTY_FLOOR = {
     METHOD: np.deg2rad(0.05),
     HORIZON_METHOD: np.deg2rad(0.3),  # a shore's dip varies, a far edge is never quite level
-}  # added in quadrature
-UNCERTAINTY_SCALE = {METHOD: 1.0, HORIZON_METHOD: 1.0}  # fitted standard deviation to actual
+}
 HORIZON_MIN_SEGMENT = np.deg2rad(2.0)  # segments shorter than this do not vote for a horizon
 HORIZON_SPACING = np.deg2rad(0.5)  # points sampled along the segments that vote
 HORIZON_BAND = np.deg2rad(0.25)  # a point this close to a circle supports it
@@ -549,9 +550,9 @@ def appearance_thumbnail(rgb: np.ndarray) -> np.ndarray:
 
 def confidence_of(method: str, uncertainty: float, rival_share: float) -> tuple[float, float]:
     """(confidence, calibrated standard deviation) of an estimate: the fitted standard deviation
-    scaled and widened by the method's floor, the probability that a 2-D Gaussian error of that
-    deviation is below TOLERANCE, times 1 - the rival's share."""
-    sigma = float(np.hypot(UNCERTAINTY_SCALE[method] * uncertainty, UNCERTAINTY_FLOOR[method]))
+    widened by the method's floor, the probability that a 2-D Gaussian error of that deviation
+    is below TOLERANCE, times 1 - the rival's share."""
+    sigma = float(np.hypot(uncertainty, UNCERTAINTY_FLOOR[method]))
     precision = 1.0 - np.exp(-0.5 * (TOLERANCE / sigma) ** 2)
     return float(precision * max(0.0, 1.0 - rival_share)), sigma
 
