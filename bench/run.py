@@ -33,6 +33,7 @@ SECTIONS = {
     "pipeline": "bench.pipeline",
     "caption": "bench.caption",
     "align": "bench.align",
+    "lens": "bench.lens",
 }
 
 

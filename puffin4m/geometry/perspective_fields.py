@@ -4,6 +4,24 @@ stored 3-channel map, and the inverse that recovers roll, pitch and vfov from a 
 Up vector: image-plane direction of world up, (g_x - g_z u, g_y - g_z v) normalised, in image
 axes (x right, y down). Latitude: asin(d . g) for the unit pixel ray d, positive above the
 horizon. Stored map: (up_x, up_y, latitude) / (pi/2), channel first (docs/conventions.md).
+
+Through a lens both are exact: (u, v) is the pixel's undistorted point (its ray), the latitude
+that of the ray, and the up vector the undistorted one mapped by the distortion's Jacobian at
+(u, v). GeoCalib's `get_up_field` evaluates the same product at the distorted coordinates, and
+its simple_radial latitude uses the first-order inverse 1 - k1 r^2 (its divisional latitude is
+exact). How far GeoCalib's fields are from these, in degrees, over roll and pitch in
+{-45, -20, 0, 20, 45} and vfov in {20, 40, 60, 80, 105} deg at 128 x 128, pixels within 80 deg
+of the horizon (the up vector is undefined at the zenith), by k1_hat = k1 (h/f)^2:
+
+| k1_hat | up: median | up: 99th pct | up: max | latitude (simple_radial): max |
+|--------|------------|--------------|---------|-------------------------------|
+| +-0.05 | 0.03       | 1.0          | 4.0-4.3 | 0.05-0.06                     |
+| +-0.1  | 0.06       | 2.0-2.1      | 8.0-8.8 | 0.19-0.25                     |
+| +-0.2  | 0.12-0.16  | 3.9-4.5      | 15-19   | 0.7-1.4                       |
+| +-0.3  | 0.20-0.28  | 5.6-7.0      | 22-29   | 1.4                           |
+
+(both models, both signs where the k1_hat limits of a square image allow them; at worst about
+80 |k1_hat| deg, in the corners of tilted views; `bench/run.py --only lens` prints the table.)
 """
 
 from __future__ import annotations
@@ -11,45 +29,80 @@ from __future__ import annotations
 import numpy as np
 
 from puffin4m.geometry.camera import (
+    corner_distortion,
+    distort,
+    distortion_jacobian,
     focal_from_vfov,
     gravity_in_camera,
-    normalized_pixel_grid,
+    undistorted_grid,
     vfov_from_focal,
 )
 
 MAP_SCALE = np.pi / 2.0
 
 
-def up_field(roll: float, pitch: float, vfov: float, width: int, height: int) -> np.ndarray:
+def up_field(
+    roll: float,
+    pitch: float,
+    vfov: float,
+    width: int,
+    height: int,
+    lens: str = "pinhole",
+    k1: float = 0.0,
+) -> np.ndarray:
     """(h, w, 2) unit up vectors in image axes."""
     g = gravity_in_camera(roll, pitch)
-    u, v = normalized_pixel_grid(width, height, float(focal_from_vfov(vfov, height)))
+    u, v = undistorted_grid(width, height, float(focal_from_vfov(vfov, height)), lens, k1)
     up = np.stack([g[0] - g[2] * u, g[1] - g[2] * v], axis=-1)
+    if lens != "pinhole":
+        jacobian = distortion_jacobian(np.stack([u, v], axis=-1), lens, k1)
+        up = np.einsum("...ij,...j->...i", jacobian, up)
     return up / np.linalg.norm(up, axis=-1, keepdims=True)
 
 
-def latitude_field(roll: float, pitch: float, vfov: float, width: int, height: int) -> np.ndarray:
+def latitude_field(
+    roll: float,
+    pitch: float,
+    vfov: float,
+    width: int,
+    height: int,
+    lens: str = "pinhole",
+    k1: float = 0.0,
+) -> np.ndarray:
     """(h, w) latitude in radians of every pixel ray."""
     g = gravity_in_camera(roll, pitch)
-    u, v = normalized_pixel_grid(width, height, float(focal_from_vfov(vfov, height)))
+    u, v = undistorted_grid(width, height, float(focal_from_vfov(vfov, height)), lens, k1)
     sin_lat = (g[0] * u + g[1] * v + g[2]) / np.sqrt(u * u + v * v + 1.0)
     return np.arcsin(np.clip(sin_lat, -1.0, 1.0))
 
 
 def perspective_field(
-    roll: float, pitch: float, vfov: float, width: int, height: int
+    roll: float,
+    pitch: float,
+    vfov: float,
+    width: int,
+    height: int,
+    lens: str = "pinhole",
+    k1: float = 0.0,
 ) -> np.ndarray:
     """(3, h, w) float64: up_x, up_y, latitude (radians), unscaled (as Puffin's .pt files)."""
-    up = up_field(roll, pitch, vfov, width, height)
-    lat = latitude_field(roll, pitch, vfov, width, height)
+    up = up_field(roll, pitch, vfov, width, height, lens, k1)
+    lat = latitude_field(roll, pitch, vfov, width, height, lens, k1)
     return np.concatenate([up.transpose(2, 0, 1), lat[None]])
 
 
 def camera_map(
-    roll: float, pitch: float, vfov: float, width: int, height: int, dtype=np.float16
+    roll: float,
+    pitch: float,
+    vfov: float,
+    width: int,
+    height: int,
+    dtype=np.float16,
+    lens: str = "pinhole",
+    k1: float = 0.0,
 ) -> np.ndarray:
     """The stored map (3, h, w): up_x, up_y, latitude, all divided by pi/2."""
-    return (perspective_field(roll, pitch, vfov, width, height) / MAP_SCALE).astype(dtype)
+    return (perspective_field(roll, pitch, vfov, width, height, lens, k1) / MAP_SCALE).astype(dtype)
 
 
 def split_camera_map(cmap: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -82,6 +135,41 @@ def horizon_segment(
     if not enter < leave:
         return None
     return point + np.array([[enter], [leave]]) * direction
+
+
+def horizon_polylines(
+    roll: float,
+    pitch: float,
+    vfov: float,
+    width: int,
+    height: int,
+    lens: str = "pinhole",
+    k1: float = 0.0,
+    samples: int = 256,
+) -> list[np.ndarray]:
+    """The horizon (latitude 0) inside the image as pixel polylines (each (n, 2)): the straight
+    segment of a pinhole view; through a lens, the image of the undistorted horizon line,
+    sampled out to the corner's ray and distorted, in its runs inside the image."""
+    if lens == "pinhole":
+        segment = horizon_segment(roll, pitch, vfov, width, height)
+        return [] if segment is None else [segment]
+    g = gravity_in_camera(roll, pitch)
+    focal = float(focal_from_vfov(vfov, height))
+    normal = g[:2]
+    if normal @ normal < 1e-18:
+        return []
+    r_d = np.hypot(width / 2.0, height / 2.0) / focal
+    reach = r_d / (1.0 + corner_distortion(lens, k1, width, height, focal))  # corner's ray
+    closest = -g[2] * normal / (normal @ normal)
+    half = reach**2 - closest @ closest
+    if half <= 0.0:
+        return []
+    along = np.array([-normal[1], normal[0]]) / np.linalg.norm(normal)
+    points = closest + np.linspace(-np.sqrt(half), np.sqrt(half), samples)[:, None] * along
+    pixels = distort(points, lens, k1) * focal + (width / 2.0, height / 2.0)
+    inside = np.all((pixels >= -0.5) & (pixels <= (width - 0.5, height - 0.5)), axis=1)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], inside.astype(int), [0]])))
+    return [pixels[start:stop] for start, stop in zip(edges[::2], edges[1::2]) if stop - start > 1]
 
 
 def _initial_camera(up: np.ndarray, lat: np.ndarray) -> np.ndarray:

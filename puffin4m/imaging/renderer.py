@@ -12,9 +12,10 @@ number of views sample it:
   sigma_h^2 = sigma_v^2 (1/cos^2 - 1). Near the poles whole rows average out, as they should.
 - Each output pixel's footprint on the sphere is the square root of the solid angle its pinhole
   pixel subtends, 1 / (f |d_c|^1.5) radians (the geometric mean of its tangential extent
-  1 / (f |d_c|) and its radial extent 1 / (f |d_c|^2)); it picks a continuous pyramid level per
-  pixel, a little finer than the footprint (`sharpened_level`), and the two nearest levels are
-  sampled bilinearly (wrapping at the seam, interpolating across the poles) and blended.
+  1 / (f |d_c|) and its radial extent 1 / (f |d_c|^2); through a lens, as the distortion scales
+  them: `Camera.footprint_log2`); it picks a continuous pyramid level per pixel, a little finer
+  than the footprint (`sharpened_level`), and the two nearest levels are sampled bilinearly
+  (wrapping at the seam, interpolating across the poles) and blended.
 
 A level's filter is a Gaussian of standard deviation 0.85-0.95 of its pixel (bilinear lookup
 included), wider than the box a sensor pixel integrates (0.29 of the footprint: the supersampled
@@ -267,10 +268,11 @@ def _max_levels(width: int, height: int) -> int:
 
 
 def footprint_level(camera: Camera, pano_height: int) -> np.ndarray:
-    """Continuous pyramid level per pixel: log2 of its angular footprint 1/(f |d_c|^1.5)
-    measured in panorama pixels (pi / H radians each), sharpened."""
+    """Continuous pyramid level per pixel: log2 of its angular footprint (1/(f |d_c|^1.5) for a
+    pinhole, `Camera.footprint_log2` through a lens) measured in panorama pixels (pi / H radians
+    each), sharpened."""
     centre = np.float32(np.log2(pano_height / (np.pi * camera.focal)))
-    return sharpened_level(centre - np.float32(0.75) * np.log2(camera.ray_norms_squared()))
+    return sharpened_level(centre + camera.footprint_log2())
 
 
 def sharpened_level(footprint):
@@ -311,26 +313,24 @@ def bilinear_equirect(
 
 
 def levels_needed(cameras, pano_height: int) -> int:
-    """Pyramid levels the views need: the footprint is largest at each view's centre."""
-    centre = max(np.log2(pano_height / (np.pi * c.focal)) for c in cameras)
-    return max(int(np.floor(sharpened_level(centre))) + 2, 2)
+    """Pyramid levels the views need, for the largest footprint of any of them (a pinhole
+    view's is at its centre)."""
+    peak = max(np.log2(pano_height / (np.pi * c.focal)) + c.footprint_peak_log2() for c in cameras)
+    return max(int(np.floor(sharpened_level(peak))) + 2, 2)
 
 
 def render_view(pyramid: Pyramid, camera: Camera, align: np.ndarray | None = None) -> np.ndarray:
-    """One anti-aliased pinhole view (h, w, C) of the panorama, same dtype as the pyramid.
+    """One anti-aliased view (h, w, C) of the panorama, same dtype as the pyramid.
 
-    Every pixel blends the two pyramid levels around its footprint level. Footprints shrink
-    smoothly away from the view centre, so a view spans two or three levels; each level is
-    sampled only over the bounding box of the pixels that use it, and compensated only over
-    the rows they read.
+    Every pixel blends the two pyramid levels around its footprint level. Footprints change
+    smoothly across a view (a pinhole's shrink away from its centre), so a view spans two or
+    three levels; each level is sampled only over the bounding box of the pixels that use it,
+    and compensated only over the rows they read.
     """
     u, v = camera.equirect_coordinates(pyramid.width, pyramid.height, align)
     top = len(pyramid.levels) - 1
     level = np.clip(footprint_level(camera, pyramid.height), 0.0, top - 1e-3)
-    # the footprint is largest at the centre and smallest in a corner: the level range
-    h, w = level.shape
-    first = int(np.floor(min(level[0, 0], level[0, -1], level[-1, 0], level[-1, -1])))
-    last = int(np.floor(level[h // 2, w // 2]))
+    first, last = int(np.floor(level.min())), int(np.floor(level.max()))
     v_range = float(v.min()), float(v.max())
     if first == last:  # every pixel between the same two levels (most views)
         below, above = (_sample_level(pyramid, m, u, v, v_range) for m in (first, first + 1))
