@@ -8,15 +8,18 @@ import math
 import re
 from pathlib import Path
 
+import geocalib_reference as geocalib
 import numpy as np
 
 import puffin4m
 from puffin4m.geometry.camera import (
     camera_to_world,
+    corner_distortion,
     direction_to_equirect,
     equirect_to_direction,
     focal_from_vfov,
     gravity_in_camera,
+    k1_from_hat,
     pixel_rays,
 )
 from puffin4m.geometry.perspective_fields import (
@@ -26,6 +29,7 @@ from puffin4m.geometry.perspective_fields import (
     up_field,
 )
 from puffin4m.geometry.terms import load_vocabulary
+from puffin4m.outputs.samples import sequence_step_text
 from puffin4m.text import formats
 from puffin4m.text.prompts import load_prompt, prompt_names
 
@@ -196,3 +200,64 @@ def test_template_table_on_the_page_lists_every_template_and_its_variables():
     assert sorted(listed) == prompt_names(PROMPTS)
     for name, variables in listed.items():
         assert load_prompt(name, PROMPTS).variables == variables, name
+
+
+def _fenced_values(marker: str) -> dict[str, str]:
+    values = {}
+    for line in _fenced_after(marker).splitlines():
+        key, value = (part.strip() for part in line.split("=", 1))
+        values[key] = value
+    return values
+
+
+def test_lens_reference_values_on_the_page_are_what_the_code_computes():
+    roll, pitch, vfov = (math.radians(d) for d in (10.0, 20.0, 60.0))
+    width = height = 512
+    focal = float(focal_from_vfov(vfov, height))
+    k1 = float(k1_from_hat(-0.2, focal, height))
+    g = gravity_in_camera(roll, pitch)
+    expected = {"k1": k1}
+    for lens in ("simple_radial", "simple_divisional"):
+        args = (roll, pitch, vfov, width, height, lens, k1)
+        expected |= {
+            f"{lens}: ray(0, 0)": pixel_rays(width, height, focal, lens, k1)[0, 0],
+            f"{lens}: corner_distortion": corner_distortion(lens, k1, width, height, focal),
+            f"{lens}: latitude_deg(0, 0)": math.degrees(latitude_field(*args)[0, 0]),
+            f"{lens}: up(0, 0)": up_field(*args)[0, 0],
+            f"{lens}: geocalib_latitude_deg(0, 0)": math.degrees(
+                geocalib.get_latitude_field(g, width, height, focal, lens, k1)[0, 0]
+            ),
+            f"{lens}: geocalib_up(0, 0)": geocalib.get_up_field(g, width, height, focal, lens, k1)[
+                0, 0
+            ],
+        }
+    stated = _fenced_values("lens-reference-values")
+    assert sorted(stated) == sorted(expected)
+    for key, value in stated.items():
+        assert value == _text(expected[key]), f"{key}: the page says {value}"
+
+
+def test_lens_camera_text_on_the_page_is_what_the_formatter_writes():
+    roll, pitch, vfov = (math.radians(d) for d in (10.0, 20.0, 60.0))
+    text = formats.camera_text(roll, pitch, vfov, "simple_radial", -0.15)
+    assert _fenced_after("text-example: lens_camera_text") == text
+    assert formats.parse_lens_sentence(text) == ("simple_radial", -0.15)
+
+
+def test_distortion_term_table_on_the_page_is_the_paper_vocabulary():
+    def interval(b) -> str:
+        return f"{'[' if b.lower_closed else '('}{b.lower:g}, {b.upper:g}{']' if b.upper_closed else ')'}"
+
+    bins = load_vocabulary("paper").bins["distortion"]
+    assert _table_after("distortion-term-table") == [[interval(b), b.term] for b in bins]
+
+
+def test_sequence_step_text_on_the_page_is_what_the_sample_writes():
+    step = {
+        "member": 1,
+        "roll": 0.0,
+        "pitch": math.radians(10.0),
+        "vfov": math.radians(60.0),
+        "yaw_step": math.radians(15.0),
+    }
+    assert _fenced_after("text-example: sequence_step") == sequence_step_text(step)

@@ -112,9 +112,38 @@ class RenderConfig:
     photography_neighbours: int = 8
     photography_pitch_deg: tuple[float, float] = (-20.0, 20.0)  # initial view's pitch
     photography_offset_deg: float = 20.0  # neighbours' pitch and yaw offsets, U[-x, x]
+    # lens distortion of the single views: a model of geometry.camera.LENS_MODELS drawn by
+    # weight, and k1_hat (k1 in units of the image height, as GeoCalib samples it) uniform in
+    # this range within the model's limits for the crop size (camera.k1_hat_limits)
+    lens_models: tuple[str, ...] = ("pinhole",)
+    lens_weights: tuple[float, ...] = (1.0,)
+    k1_hat: tuple[float, float] = (-0.3, 0.3)
+    # size buckets of the single views: [width, height] pairs drawn by weight (f and the
+    # principal point per size as always); empty: every single view is width x height
+    sizes: tuple[tuple[int, int], ...] = ()
+    size_weights: tuple[float, ...] = ()
+    # camera trajectories: sequences per panorama of sequence_views views along a smooth path,
+    # the yaw, pitch and roll changing by a step drawn once per sequence (yaw: either way)
+    sequences: int = 0
+    sequence_views: int = 8
+    sequence_pitch_deg: tuple[float, float] = (-20.0, 20.0)  # the first view's pitch
+    sequence_yaw_step_deg: tuple[float, float] = (5.0, 20.0)
+    sequence_pitch_step_deg: tuple[float, float] = (-3.0, 3.0)
+    sequence_roll_step_deg: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self) -> None:
-        for name in ("roll_deg", "pitch_deg", "vfov_deg", "yaw_deg", "photography_pitch_deg"):
+        object.__setattr__(self, "sizes", tuple(tuple(size) for size in self.sizes))
+        for name in (
+            "roll_deg",
+            "pitch_deg",
+            "vfov_deg",
+            "yaw_deg",
+            "photography_pitch_deg",
+            "sequence_pitch_deg",
+            "sequence_yaw_step_deg",
+            "sequence_pitch_step_deg",
+            "sequence_roll_step_deg",
+        ):
             low, high = getattr(self, name)
             if not low <= high:
                 raise ValueError(f"render.{name} must be [low, high], got {[low, high]}")
@@ -128,6 +157,47 @@ class RenderConfig:
             raise ValueError("render.width and render.height must be positive")
         if not self.max_magnification > 0:
             raise ValueError(f"render.max_magnification must be > 0, got {self.max_magnification}")
+        if self.sequences < 0 or self.sequence_views < 2:
+            raise ValueError("render needs sequences >= 0 and sequence_views >= 2")
+        self._check_sizes()
+        self._check_lenses()
+
+    def _check_sizes(self) -> None:
+        if any(len(s) != 2 or min(s) < 1 or any(int(v) != v for v in s) for s in self.sizes):
+            raise ValueError(
+                f"render.sizes: [width, height] pairs of positive integers: {self.sizes}"
+            )
+        if len(set(self.sizes)) != len(self.sizes):
+            raise ValueError(f"render.sizes: each size once: {self.sizes}")
+        if len(self.size_weights) != len(self.sizes) or (
+            self.sizes and (min(self.size_weights) < 0 or sum(self.size_weights) <= 0)
+        ):
+            raise ValueError("render.size_weights: one weight >= 0 per size, not all 0")
+
+    @property
+    def single_sizes(self) -> tuple[tuple[int, int], ...]:
+        """The sizes of the single views: the buckets, or width x height alone."""
+        return self.sizes or ((self.width, self.height),)
+
+    def _check_lenses(self) -> None:
+        """The shape of the lens settings; the models and their k1 limits are geometry's to check
+        (geometry.sampling.check_lenses, before any camera is drawn)."""
+        if not self.lens_models or len(set(self.lens_models)) != len(self.lens_models):
+            raise ValueError(f"render.lens_models: each model once: {self.lens_models}")
+        if (
+            len(self.lens_weights) != len(self.lens_models)
+            or min(self.lens_weights) < 0
+            or sum(self.lens_weights) <= 0
+        ):
+            raise ValueError("render.lens_weights: one weight >= 0 per lens model, not all 0")
+        low, high = self.k1_hat
+        if not low <= high:
+            raise ValueError(f"render.k1_hat must be [low, high], got {[low, high]}")
+
+    @property
+    def distorted(self) -> bool:
+        """Whether single views are drawn with lens distortion (labels then carry the lens)."""
+        return self.lens_models != ("pinhole",)
 
     @property
     def ranges(self) -> dict[str, tuple[float, float]]:

@@ -101,7 +101,7 @@ class Layout:
         return self.root / "render"
 
     def render_table(self, name: str) -> Path:
-        """labels, cross_view, photography or status."""
+        """labels, cross_view, photography, sequences or status."""
         return self.render_dir / f"{name}.parquet"
 
     @property
@@ -191,7 +191,7 @@ class Layout:
         return {pano_id: rotation for pano_id, rotation in chosen.items() if rotation is not None}
 
     def render_rows(self, name: str) -> list[dict]:
-        """Every row of a merged render table (labels, cross_view, photography, status)."""
+        """Every row of a merged render table (labels, cross_view, photography, sequences, status)."""
         path = self.render_table(name)
         if not path.is_file():
             raise MissingInput(f"no {path}: run `puffin4m render` first")

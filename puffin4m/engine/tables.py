@@ -78,6 +78,35 @@ LABELS = pa.schema(
 )
 
 
+# Labels of a run with lens distortion (render.lens_models set) have these columns too; a
+# pinhole run's labels do not, so its output stays as it was.
+LENS_FIELDS = [
+    _field(
+        "lens",
+        pa.string(),
+        "lens model, as GeoCalib names it: pinhole, simple_radial or simple_divisional",
+    ),
+    _field(
+        "k1",
+        pa.float64(),
+        "GeoCalib's distortion k1 in focal-normalised coordinates (< 0 barrel, 0 for a pinhole)",
+    ),
+    _field(
+        "corner_distortion",
+        pa.float64(),
+        "radial distortion at the image corner, r_d / r - 1 against the radius a pinhole would "
+        "give its ray (< 0 barrel)",
+    ),
+    _field("distortion_term", pa.string(), "photographic term of the lens distortion"),
+]
+LABELS_DISTORTED = pa.schema(list(LABELS) + LENS_FIELDS)
+
+
+def labels_schema(distorted: bool) -> pa.Schema:
+    """The labels table's schema: with the lens columns when views are drawn with distortion."""
+    return LABELS_DISTORTED if distorted else LABELS
+
+
 def _camera_fields(prefix: str = "", what: str = "") -> list[pa.Field]:
     """roll, pitch, yaw, vfov (radians) of a camera, named with a prefix."""
     return [
@@ -126,6 +155,42 @@ PHOTOGRAPHY = pa.schema(
         _field("pitch_offset", pa.float64(), "pitch minus the initial view's pitch", "rad"),
         _field(
             "yaw_offset", pa.float64(), "signed turn from the initial view, in [-pi, pi]", "rad"
+        ),
+        _field("roll_term", pa.string(), "photographic term of the roll"),
+        _field("pitch_term", pa.string(), "photographic term of the pitch"),
+        _field("vfov_term", pa.string(), "photographic term of the vertical field of view"),
+        _field("vocabulary", pa.string(), "name of the photographic-term vocabulary"),
+    ]
+)
+
+SEQUENCES = pa.schema(
+    [
+        _field("view_id", pa.string(), "view key: <sequence_id>_<member>, no dots"),
+        _field("sequence_id", pa.string(), "camera trajectory: <pano_id>_q<index>"),
+        _field("pano_id", pa.string(), "panorama the sequence comes from"),
+        _field("member", pa.int32(), "position along the trajectory, from 0"),
+        _field("file", pa.string(), "view image, relative to the render folder"),
+        *_camera_fields(),
+        _field("width", pa.int32(), "crop width (every view of the sequence)", "px"),
+        _field("height", pa.int32(), "crop height (every view of the sequence)", "px"),
+        _field("focal", pa.float64(), "focal length", "px"),
+        _field(
+            "yaw_step",
+            pa.float64(),
+            "signed yaw turn from the previous view, in [-pi, pi], > 0 right (0 for the first)",
+            "rad",
+        ),
+        _field(
+            "pitch_step", pa.float64(), "pitch minus the previous view's (0 for the first)", "rad"
+        ),
+        _field(
+            "roll_step", pa.float64(), "roll minus the previous view's (0 for the first)", "rad"
+        ),
+        _field(
+            "relative_rotation",
+            pa.list_(pa.float64()),
+            "rotation from this camera to the previous one, R_prev^T R, 9 values row-major "
+            "(d_prev = R_rel d; the identity for the first view)",
         ),
         _field("roll_term", pa.string(), "photographic term of the roll"),
         _field("pitch_term", pa.string(), "photographic term of the pitch"),
@@ -447,8 +512,10 @@ SCHEMAS = {
     "panoramas": PANORAMAS,
     "split": SPLIT,
     "labels": LABELS,
+    "labels_distorted": LABELS_DISTORTED,
     "cross_view": CROSS_VIEW,
     "photography": PHOTOGRAPHY,
+    "sequences": SEQUENCES,
     "render_status": RENDER_STATUS,
     "captions": CAPTIONS,
     "shard_index": SHARD_INDEX,

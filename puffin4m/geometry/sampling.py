@@ -12,7 +12,15 @@ import math
 import numpy as np
 
 from puffin4m.engine.config import RenderConfig
-from puffin4m.geometry.camera import Camera, vfov_from_focal
+from puffin4m.engine.errors import ConfigError
+from puffin4m.geometry.camera import (
+    LENS_MODELS,
+    Camera,
+    focal_from_vfov,
+    k1_from_hat,
+    k1_hat_limits,
+    vfov_from_focal,
+)
 
 
 def seeded_rng(seed: int, *keys: str) -> np.random.Generator:
@@ -68,9 +76,111 @@ def panorama_settings(pano_height: int, config: RenderConfig) -> RenderConfig | 
     return config if floor <= low else dataclasses.replace(config, vfov_deg=(floor, high))
 
 
+def _with_sizes(
+    rng: np.random.Generator, cameras: list[Camera], config: RenderConfig
+) -> list[Camera]:
+    """The cameras in the configured size buckets, drawn by weight after their angles (nothing
+    is drawn for one bucket or none, so the cameras stay those of the unbucketed recipe)."""
+    if not config.sizes:
+        return cameras
+    weights = np.asarray(config.size_weights, float)
+    picks = (
+        rng.choice(len(config.sizes), size=len(cameras), p=weights / weights.sum())
+        if len(config.sizes) > 1
+        else np.zeros(len(cameras), int)
+    )
+    return [
+        dataclasses.replace(camera, width=config.sizes[pick][0], height=config.sizes[pick][1])
+        for camera, pick in zip(cameras, picks)
+    ]
+
+
+def sample_sequences(seed: int, pano_id: str, config: RenderConfig) -> list[list[Camera]]:
+    """Camera trajectories: `sequences` lists of `sequence_views` cameras each. The first view
+    has roll 0, a pitch in sequence_pitch_deg, a random yaw and a vfov from the usual range;
+    each next view turns by the sequence's yaw step (drawn once, left or right), pitch step and
+    roll step, so the path is smooth; the vfov and size stay. Empty when disabled."""
+    rng = panorama_rng(seed, pano_id, "sequence")
+    radians = lambda name: np.radians(getattr(config, f"sequence_{name}_deg"))
+    sequences = []
+    for _ in range(config.sequences):
+        vfov = rng.uniform(*config.ranges["vfov"])
+        yaw, pitch = rng.uniform(0.0, 2.0 * np.pi), rng.uniform(*radians("pitch"))
+        yaw_step = rng.uniform(*radians("yaw_step")) * rng.choice([-1.0, 1.0])
+        pitch_step, roll_step = (
+            rng.uniform(*radians("pitch_step")),
+            rng.uniform(*radians("roll_step")),
+        )
+        sequences.append(
+            [
+                Camera(
+                    float(k * roll_step),
+                    float(pitch + k * pitch_step),
+                    float(np.mod(yaw + k * yaw_step, 2.0 * np.pi)),
+                    float(vfov),
+                    config.width,
+                    config.height,
+                )
+                for k in range(config.sequence_views)
+            ]
+        )
+    return sequences
+
+
+def check_lenses(config: RenderConfig) -> None:
+    """ConfigError unless every configured lens model exists and the k1_hat range overlaps its
+    limits at every single-view size."""
+    unknown = sorted(set(config.lens_models) - set(LENS_MODELS))
+    if unknown:
+        raise ConfigError(f"render.lens_models: unknown {unknown}; known: {sorted(LENS_MODELS)}")
+    low, high = config.k1_hat
+    for model in config.lens_models:
+        for width, height in config.single_sizes:
+            limit_low, limit_high = k1_hat_limits(model, width, height)
+            if model != "pinhole" and max(low, limit_low) > min(high, limit_high):
+                raise ConfigError(
+                    f"render.k1_hat {[low, high]} lies outside the {model} limits "
+                    f"[{limit_low:.4f}, {limit_high:.4f}] of {width} x {height} crops"
+                )
+
+
+def k1_hat_range(config: RenderConfig, lens: str, width: int, height: int) -> tuple[float, float]:
+    """The k1_hat range a lens is drawn from: the configured one cut to the lens's limits for
+    the crop size."""
+    low, high = k1_hat_limits(lens, width, height)
+    return max(config.k1_hat[0], low), min(config.k1_hat[1], high)
+
+
+def _with_lenses(
+    rng: np.random.Generator, cameras: list[Camera], config: RenderConfig
+) -> list[Camera]:
+    """The cameras through lenses drawn after their angles: a model by weight, then k1_hat
+    uniform in the configured range within the model's limits for the crop size. A
+    pinhole-only config draws nothing, so its cameras are the same as without lenses."""
+    if not config.distorted:
+        return cameras
+    weights = np.asarray(config.lens_weights, float)
+    models = rng.choice(len(config.lens_models), size=len(cameras), p=weights / weights.sum())
+    fractions = rng.uniform(size=len(cameras))
+    lensed = []
+    for camera, model, fraction in zip(cameras, models, fractions):
+        lens = config.lens_models[model]
+        if lens == "pinhole":
+            lensed.append(camera)
+            continue
+        low, high = k1_hat_range(config, lens, camera.width, camera.height)
+        focal = focal_from_vfov(camera.vfov, camera.height)
+        k1 = float(k1_from_hat(low + fraction * (high - low), focal, camera.height))
+        lensed.append(dataclasses.replace(camera, lens=lens, k1=k1))
+    return lensed
+
+
 def sample_cameras(seed: int, pano_id: str, pano_width: int, config: RenderConfig) -> list[Camera]:
-    """The single-view cameras of one panorama, uniform in each configured range."""
-    return _uniform_cameras(panorama_rng(seed, pano_id), crop_count(pano_width, config), config)
+    """The single-view cameras of one panorama, uniform in each configured range, in the
+    configured size buckets, through the configured lenses."""
+    rng = panorama_rng(seed, pano_id)
+    cameras = _uniform_cameras(rng, crop_count(pano_width, config), config)
+    return _with_lenses(rng, _with_sizes(rng, cameras, config), config)
 
 
 def sample_cross_view(seed: int, pano_id: str, config: RenderConfig) -> list[Camera]:

@@ -3,6 +3,10 @@
 The vocabulary is data: a TOML file of intervals in degrees per parameter (`data/terms/*.toml`),
 chosen by name or path in a pipeline config, so the paper's and a later release's roll words can
 be swapped without touching code.
+
+Lens distortion has terms of its own (puffin4m's vocabulary, not the paper's), in an optional
+`distortion` table of intervals in percent of the radial distortion at the image corner
+(`camera.corner_distortion`: < 0 barrel, > 0 pincushion); a pinhole dataset never needs it.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ except ModuleNotFoundError:  # Python < 3.11
     import tomli as tomllib
 
 PARAMETERS = ("roll", "pitch", "vfov")
+DISTORTION = "distortion"  # the optional lens table, in percent
 _INTERVAL = re.compile(r"^\s*([\[(])\s*(-?[\d.]+)\s*,\s*(-?[\d.]+)\s*([\])])\s*$")
 
 
@@ -49,12 +54,23 @@ class Vocabulary:
         degrees = round(
             math.degrees(radians), 9
         )  # radians(5) must come back as 5, not 5.000000000000001
+        return self._lookup(parameter, degrees)
+
+    def distortion_term(self, corner_distortion: float) -> str:
+        """The term of a lens's radial distortion at the image corner (a fraction, r_d / r - 1)."""
+        if DISTORTION not in self.bins:
+            raise ValueError(f"vocabulary {self.name!r} has no {DISTORTION} terms")
+        if math.isnan(corner_distortion):
+            raise ValueError("the corner distortion is NaN: no photographic term")
+        return self._lookup(DISTORTION, round(corner_distortion * 100.0, 9))
+
+    def _lookup(self, parameter: str, value: float) -> str:
         bins = self.bins[parameter]
-        if degrees < bins[0].lower:
+        if value < bins[0].lower:
             return bins[0].term
-        if degrees > bins[-1].upper:
+        if value > bins[-1].upper:
             return bins[-1].term
-        return next(b.term for b in bins if b.contains(degrees))
+        return next(b.term for b in bins if b.contains(value))
 
     def terms(self, roll: float, pitch: float, vfov: float) -> dict[str, str]:
         return {
@@ -91,7 +107,8 @@ def load_vocabulary(name_or_path: str = "paper") -> Vocabulary:
     else:
         text = resources.files("puffin4m").joinpath(f"data/terms/{name_or_path}.toml").read_text()
     data = tomllib.loads(text)
-    bins = {p: tuple(_parse_bin(e) for e in data[p]) for p in PARAMETERS}
+    tables = PARAMETERS + ((DISTORTION,) if DISTORTION in data else ())
+    bins = {p: tuple(_parse_bin(e) for e in data[p]) for p in tables}
     for parameter, parameter_bins in bins.items():
         _check_partition(parameter, parameter_bins)
     return Vocabulary(data.get("name", name_or_path), bins)

@@ -23,6 +23,7 @@ import numpy as np
 
 from puffin4m.engine import tables
 from puffin4m.engine.layout import Layout
+from puffin4m.geometry.camera import row_lens
 from puffin4m.geometry.sampling import seeded_rng
 from puffin4m.geometry.terms import Vocabulary, load_vocabulary
 from puffin4m.imaging.panorama_io import write_image
@@ -36,6 +37,7 @@ BACKGROUND = (28, 28, 28)
 TEXT_COLOUR = (235, 235, 235)
 BEST_COLOUR = (60, 220, 90)
 CROSS_VIEW, PHOTOGRAPHY = "cross_view", "photography"  # render tables and sheet names
+SEQUENCES = "sequences"
 
 
 def read_rgb(path: str | Path) -> np.ndarray:
@@ -64,7 +66,13 @@ def view_tile(
     height = int(round(tile_width * label["height"] / label["width"]))
     display = cv2.resize(image, (tile_width, height), interpolation=cv2.INTER_AREA)
     picture = camera_overlay(
-        display, label["roll"], label["pitch"], label["vfov"], label["width"], label["height"]
+        display,
+        label["roll"],
+        label["pitch"],
+        label["vfov"],
+        label["width"],
+        label["height"],
+        **row_lens(label),
     )
     degrees = {k: math.degrees(label[k]) for k in ("roll", "pitch", "yaw", "vfov")}
     lines = ([heading] if heading else []) + [
@@ -74,6 +82,13 @@ def view_tile(
         label["pitch_term"],
         label["vfov_term"],
     ]
+    if label.get("lens"):
+        lines += [
+            "{} k1 {:+.4f} ({:+.1f}% at the corner)".format(
+                label["lens"], label["k1"], 100.0 * label["corner_distortion"]
+            ),
+            label["distortion_term"],
+        ]
     band = np.full((LINE_HEIGHT * len(lines) + 6, tile_width, 3), BACKGROUND, np.uint8)
     for row, text in enumerate(lines):
         draw_text(
@@ -226,15 +241,43 @@ def group_sheet(
     return sheet(panels, size, size * len(panels))
 
 
+def sequence_sheet(out: str | Path, count: int, seed: int) -> np.ndarray | None:
+    """Random camera trajectories, about `count` views in all, one per row in order, each view
+    with its step from the one before; None without trajectories."""
+    folder = Layout(out).render_dir
+    sequences: dict[str, list[dict]] = {}
+    for row in tables.read_rows(folder / f"{SEQUENCES}.parquet"):
+        sequences.setdefault(row["sequence_id"], []).append(row)
+    if not sequences:
+        return None
+    size = max(len(views) for views in sequences.values())
+    panels = []
+    for sequence_id in sample_rows(sorted(sequences), max(1, count // size), seed, SEQUENCES):
+        views = sorted(sequences[sequence_id], key=lambda row: row["member"])
+        headings = ["start"] + [
+            "step yaw {:+.1f} pitch {:+.1f} roll {:+.1f} deg".format(
+                *(math.degrees(row[f"{k}_step"]) for k in ("yaw", "pitch", "roll"))
+            )
+            for row in views[1:]
+        ]
+        tiles = [
+            view_tile(read_rgb(folder / row["file"]), row, heading)
+            for row, heading in zip(views, headings)
+        ]
+        panels.append(grid(tiles, len(tiles)))
+    return sheet(panels, size, size * len(panels))
+
+
 def contact_sheets(
     out: str | Path, count: int = 64, seed: int = 0, vocabulary: str = "paper"
 ) -> dict[str, np.ndarray]:
-    """Every sheet the folder has data for: single, cross_view and photography."""
+    """Every sheet the folder has data for: single, cross_view, photography and sequences."""
     words = load_vocabulary(vocabulary)
     drawn = {
         "single": single_view_sheet(out, count, seed),
         CROSS_VIEW: pair_sheet(out, count, seed, words),
         PHOTOGRAPHY: group_sheet(out, count, seed, words),
+        SEQUENCES: sequence_sheet(out, count, seed),
     }
     return {name: picture for name, picture in drawn.items() if picture is not None}
 

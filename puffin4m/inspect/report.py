@@ -14,6 +14,7 @@ import io
 import math
 import re
 import textwrap
+from collections import Counter
 from collections.abc import Iterable, Mapping, Sequence
 from importlib.metadata import version
 from pathlib import Path
@@ -30,6 +31,7 @@ from puffin4m.engine.atomic import write_bytes
 from puffin4m.engine.config import PipelineConfig
 from puffin4m.engine.layout import Layout
 from puffin4m.engine.stage import reason_kind
+from puffin4m.geometry.sampling import k1_hat_range
 from puffin4m.geometry.terms import PARAMETERS, Vocabulary, load_vocabulary
 from puffin4m.imaging.panorama_io import ToneMap, encode_jpeg, read_linear, tonemap_to_srgb8
 from puffin4m.inspect import preview
@@ -196,6 +198,44 @@ def upsampling_histogram(factors: np.ndarray, threshold: float) -> Figure:
     return figure
 
 
+def lens_plots(labels: Sequence[Mapping], settings, vocabulary: Vocabulary) -> Figure:
+    """Views per lens model (expected from the weights), k1_hat per distorted model against its
+    uniform range cut to the model's limits, and views per distortion term."""
+    models = settings.lens_models
+    figure = Figure(figsize=(5 + 4 * len(models), 3.4), layout="constrained")
+    panels = figure.subplots(1, len(models) + 1)
+    counts = Counter(row["lens"] for row in labels)
+    weights = np.asarray(settings.lens_weights, float)
+    expected = len(labels) * weights / weights.sum()
+    panels[0].bar(models, [counts[m] for m in models], color="#4c78a8", label="views")
+    panels[0].scatter(models, expected, color="#e45756", zorder=3, label="expected")
+    panels[0].set_ylabel("views")
+    panels[0].legend(fontsize=8, loc="lower right")
+    panels[0].tick_params(axis="x", labelsize=7)
+    distorted = [m for m in models if m != "pinhole"]
+    for axes, model in zip(panels[1 : 1 + len(distorted)], distorted):
+        rows = [row for row in labels if row["lens"] == model]
+        k1_hats = np.array([row["k1"] * (row["height"] / row["focal"]) ** 2 for row in rows])
+        # each view's range: the configured one cut to the limits of its crop size
+        ranges = [k1_hat_range(settings, model, row["width"], row["height"]) for row in rows]
+        edges = np.linspace(min(r[0] for r in ranges), max(r[1] for r in ranges), 13)
+        axes.hist(k1_hats, bins=edges, color="#4c78a8")
+        expected = sum(uniform_shares(edges[:-1], edges[1:], *r) for r in ranges)
+        axes.stairs(expected, edges, color="#e45756", linewidth=2, label="expected")
+        axes.set_xlabel(f"{model}: k1_hat")
+        axes.set_title(f"{model}: {len(rows)} views", fontsize=9)
+        axes.legend(fontsize=8)
+    words = vocabulary.words("distortion")
+    terms = Counter(row["distortion_term"] for row in labels)
+    panels[-1].barh(
+        [textwrap.fill(w, 18) for w in words], [terms[w] for w in words], color="#4c78a8"
+    )
+    panels[-1].set_xlabel("views")
+    panels[-1].tick_params(axis="y", labelsize=7)
+    panels[-1].set_title("distortion terms", fontsize=9)
+    return figure
+
+
 def alignment_plots(tilts_deg: np.ndarray, confidences: Mapping[str, np.ndarray]) -> Figure:
     """Tilts of the aligned panoramas, and confidences per alignment status."""
     figure = Figure(figsize=(11, 3.4), layout="constrained")
@@ -346,7 +386,26 @@ def camera_section(labels: Sequence[Mapping], config: PipelineConfig) -> dict | 
         "vocabulary": vocabulary.name,
         "upsampling": png_data_uri(upsampling_histogram(factors, 1.0 / settings.max_magnification)),
         "magnified": int(np.sum(factors < 1.0)),
+        "sizes": size_counts(labels, settings),
+        "lenses": {
+            "plots": png_data_uri(lens_plots(labels, settings, vocabulary)),
+            "k1_hat": settings.k1_hat,
+        }
+        if "lens" in labels[0]
+        else None,
     }
+
+
+def size_counts(labels: Sequence[Mapping], settings) -> list[dict]:
+    """Views per size bucket against the count the weights give (none without buckets)."""
+    if not settings.sizes:
+        return []
+    counts = Counter((row["width"], row["height"]) for row in labels)
+    weights = np.asarray(settings.size_weights, float)
+    return [
+        {"size": f"{w}x{h}", "views": counts[(w, h)], "expected": len(labels) * share}
+        for (w, h), share in zip(settings.sizes, weights / weights.sum())
+    ]
 
 
 def alignment_section(rows: Sequence[Mapping]) -> dict | None:
@@ -446,6 +505,7 @@ def gather(out: str | Path, config: PipelineConfig, count: int = 64, seed: int =
         "single": "Single views",
         preview.CROSS_VIEW: "Cross-view pairs",
         preview.PHOTOGRAPHY: "Photography groups",
+        preview.SEQUENCES: "Camera trajectories",
     }
     return {
         "out": str(out),

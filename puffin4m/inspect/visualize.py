@@ -8,8 +8,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from puffin4m.geometry.camera import focal_from_vfov, gravity_in_camera
-from puffin4m.geometry.perspective_fields import camera_map, horizon_segment, split_camera_map
+from puffin4m.geometry.camera import corner_distortion, distort, focal_from_vfov, gravity_in_camera
+from puffin4m.geometry.perspective_fields import camera_map, horizon_polylines, split_camera_map
 
 HORIZON_COLOUR = (255, 210, 0)
 VERTICAL_COLOUR = (0, 225, 255)
@@ -49,19 +49,32 @@ class VerticalVanishingPoint:
 
 
 def vertical_vanishing_point(
-    roll: float, pitch: float, vfov: float, width: int, height: int
+    roll: float,
+    pitch: float,
+    vfov: float,
+    width: int,
+    height: int,
+    lens: str = "pinhole",
+    k1: float = 0.0,
 ) -> VerticalVanishingPoint:
-    """The vertical vanishing point of a pinhole view: the zero of its up field
-    (g_x - g_z u, g_y - g_z v), at (u, v) = (g_x, g_y) / g_z."""
+    """The vertical vanishing point of a view: the zero of its up field (g_x - g_z u,
+    g_y - g_z v), at (u, v) = (g_x, g_y) / g_z, distorted through the lens (a radial map keeps
+    its direction from the principal point). Through a lens, a point whose ray lies beyond the
+    image corner's is outside the image: it is put ten image diagonals out in its direction."""
     g = gravity_in_camera(roll, pitch)
     toward = g[:2] if g[2] >= 0 else -g[:2]
     direction = toward / max(float(np.linalg.norm(toward)), 1e-12)
     point = None
     if abs(g[2]) > 1e-12:
-        point = (
-            np.array([width / 2.0, height / 2.0])
-            + float(focal_from_vfov(vfov, height)) * g[:2] / g[2]
-        )
+        focal = float(focal_from_vfov(vfov, height))
+        point = np.array([width / 2.0, height / 2.0]) + focal * g[:2] / g[2]
+        if lens != "pinhole":
+            ray, corner = g[:2] / g[2], np.hypot(width / 2.0, height / 2.0) / focal
+            reach = corner / (1.0 + corner_distortion(lens, k1, width, height, focal))
+            ray = (
+                distort(ray, lens, k1) if np.linalg.norm(ray) <= reach else 10 * corner * direction
+            )
+            point = np.array([width / 2.0, height / 2.0]) + focal * ray
     return VerticalVanishingPoint(point, direction, "zenith" if g[2] >= 0 else "nadir")
 
 
@@ -88,7 +101,14 @@ def _to_display(points: np.ndarray, scale: float) -> np.ndarray:
 
 
 def camera_overlay(
-    display: np.ndarray, roll: float, pitch: float, vfov: float, width: int, height: int
+    display: np.ndarray,
+    roll: float,
+    pitch: float,
+    vfov: float,
+    width: int,
+    height: int,
+    lens: str = "pinhole",
+    k1: float = 0.0,
 ) -> np.ndarray:
     """A copy of a view resized for display (h', w', 3 uint8 RGB, from the width x height crop the
     camera describes) with its horizon, its vertical vanishing point (a mark, or an arrow towards
@@ -96,12 +116,14 @@ def camera_overlay(
     image = np.ascontiguousarray(display, dtype=np.uint8).copy()
     shown_h, shown_w = image.shape[:2]
     scale = shown_w / width
-    line = horizon_segment(roll, pitch, vfov, width, height)
-    if line is not None:
-        points = np.round(_to_display(line, scale) * 16).astype(np.int32)  # 4 fractional bits
+    lines = horizon_polylines(roll, pitch, vfov, width, height, lens, k1)
+    if lines:
+        points = [  # 4 fractional bits
+            np.round(_to_display(line, scale) * 16).astype(np.int32) for line in lines
+        ]
         for colour, thickness in ((OUTLINE_COLOUR, 4), (HORIZON_COLOUR, 2)):
-            cv2.polylines(image, [points], False, colour, thickness, cv2.LINE_AA, shift=4)
-    vanishing = vertical_vanishing_point(roll, pitch, vfov, width, height)
+            cv2.polylines(image, points, False, colour, thickness, cv2.LINE_AA, shift=4)
+    vanishing = vertical_vanishing_point(roll, pitch, vfov, width, height, lens, k1)
     if vanishing.inside(width, height):
         tip = tuple(int(v) for v in np.round(_to_display(vanishing.point, scale)))
         cv2.circle(image, tip, 6, OUTLINE_COLOUR, 4, cv2.LINE_AA)
@@ -113,7 +135,7 @@ def camera_overlay(
         for colour, thickness in ((OUTLINE_COLOUR, 4), (VERTICAL_COLOUR, 2)):
             cv2.arrowedLine(image, tail, tip, colour, thickness, cv2.LINE_AA, tipLength=0.2)
     draw_text(image, vanishing.kind, (tip[0] + 8, tip[1] + 4), VERTICAL_COLOUR)
-    _paste_inset(image, roll, pitch, vfov, width, height)
+    _paste_inset(image, roll, pitch, vfov, width, height, lens, k1)
     return image
 
 
@@ -124,14 +146,18 @@ def _paste_inset(
     vfov: float,
     width: int,
     height: int,
+    lens: str = "pinhole",
+    k1: float = 0.0,
     fraction: float = 0.25,
     margin: int = 4,
 ) -> None:
-    """The view's camera map preview, a quarter of the image wide, framed in white, top right."""
+    """The view's camera map preview, a quarter of the image wide, framed in white, top right
+    (through the lens: k1 is focal-normalised, so it holds at any scale of the view)."""
     inset_w = max(8, int(image.shape[1] * fraction))
     inset_h = max(8, int(round(inset_w * height / width)))
     inset = camera_map_preview(
-        camera_map(roll, pitch, vfov, inset_w, inset_h), arrow_spacing=max(8, inset_w // 4)
+        camera_map(roll, pitch, vfov, inset_w, inset_h, lens=lens, k1=k1),
+        arrow_spacing=max(8, inset_w // 4),
     )
     x0 = image.shape[1] - inset_w - margin
     image[margin : margin + inset_h, x0 : x0 + inset_w] = inset

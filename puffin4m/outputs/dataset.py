@@ -29,6 +29,12 @@ class TaskSet:
     key: str
     images: tuple[tuple[str, str], ...]
     document: Callable[[dict, dict, dict | None], dict]
+    # more image members, (member, file) per row, for samples of several views
+    more_images: Callable[[dict], list[tuple[str, str]]] = lambda row: []
+
+    def image_files(self, row: dict) -> list[tuple[str, str]]:
+        """(member name, file relative to the render folder) of every image of a sample."""
+        return [(name, row[column]) for name, column in self.images] + self.more_images(row)
 
 
 TASK_SETS = (
@@ -39,6 +45,13 @@ TASK_SETS = (
     TaskSet(
         "photography", "group_id", (("jpg", "file"), ("best.jpg", "best_file")), samples.photography
     ),
+    TaskSet(
+        "sequence",
+        "sequence_id",
+        (),
+        samples.sequence,
+        more_images=lambda row: [(f"{k:02d}.jpg", file) for k, file in enumerate(row["files"])],
+    ),
 )
 TASKS = {task.name: task for task in TASK_SETS}
 
@@ -48,13 +61,26 @@ class Dataset:
     """The samples of every task set of one OUT, as the writers take them."""
 
     layout: Layout
-    rows: Mapping[str, list[dict]]  # task name -> rows in key order
+    rows: Mapping[str, list[dict]]  # task name -> rows in key order (the tasks the run made)
     panoramas: Mapping[str, dict]  # ingest rows by pano_id
     seed: int
+    sizes: tuple[tuple[int, int], ...] = ()  # the single views' size buckets, if any
 
     def image(self, row: dict, column: str) -> Path:
         """The crop a row's file column names."""
         return self.layout.render_dir / row[column]
+
+    def groups(self, task: TaskSet) -> list[tuple[str, list[dict]]]:
+        """A task's sample groups: for the single views of a run with size buckets, one per
+        bucket, named <task>_<width>x<height> (so that a loader batches by size); else the
+        task alone."""
+        rows = self.rows[task.name]
+        if task.name != "single" or not self.sizes:
+            return [(task.name, rows)]
+        return [
+            (f"{task.name}_{w}x{h}", [r for r in rows if (r["width"], r["height"]) == (w, h)])
+            for w, h in self.sizes
+        ]
 
 
 class DatasetWriter(Protocol):

@@ -21,6 +21,7 @@ import numpy as np
 from puffin4m.engine.atomic import atomic_path, write_bytes
 from puffin4m.engine.config import ShardsConfig
 from puffin4m.engine.executor import Executor
+from puffin4m.geometry.camera import row_lens
 from puffin4m.geometry.perspective_fields import perspective_field
 from puffin4m.outputs import samples
 from puffin4m.outputs.dataset import Dataset
@@ -53,7 +54,7 @@ def _save_map(path: Path, field: np.ndarray, use_torch: bool) -> None:
 def caption_texts(row: dict, captions: dict | None) -> tuple[str, str | None]:
     """(caption with camera sentence, thinking text or None) of one view."""
     caption = samples.caption_block(captions)
-    sentence = formats.camera_sentence(row["roll"], row["pitch"], row["vfov"])
+    sentence = formats.camera_text(row["roll"], row["pitch"], row["vfov"], **row_lens(row))
     described = caption["distill"] or caption["caption"]
     thinking = (
         formats.thinking_answer(caption["reasoning"], row["roll"], row["pitch"], row["vfov"])
@@ -83,7 +84,7 @@ def export_puffin(dataset: Dataset, dest: Path) -> dict:
                 dest / "cap_folder_cot" / f"{view}.json", json.dumps({"caption": thinking}).encode()
             )
         field = perspective_field(
-            row["roll"], row["pitch"], row["vfov"], row["width"], row["height"]
+            row["roll"], row["pitch"], row["vfov"], row["width"], row["height"], **row_lens(row)
         )
         _save_map(dest / "cam_folder" / f"{view}{suffix}", field, use_torch)
         records.append(

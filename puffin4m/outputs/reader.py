@@ -21,6 +21,7 @@ def camera_map_from_sample(sample: dict, dtype=np.float32) -> np.ndarray:
     """The camera map (3, h, w) of a sample, from the camera its json carries: the same array
     the `camera.npy` member holds when shards are written with camera maps."""
     camera = sample_json(sample)["camera"]
+    lens = camera.get("lens") or {}
     return camera_map(
         camera["roll"],
         camera["pitch"],
@@ -28,4 +29,6 @@ def camera_map_from_sample(sample: dict, dtype=np.float32) -> np.ndarray:
         camera["width"],
         camera["height"],
         dtype=dtype,
+        lens=lens.get("model", "pinhole"),
+        k1=lens.get("k1", 0.0),
     )

@@ -10,15 +10,17 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from puffin4m.geometry.camera import row_lens
 from puffin4m.text import formats, tasks
 
 CAPTION_FIELDS = ("caption", "distill", "reasoning")  # the caption stage's passes
 
 
 def camera_block(row: dict) -> dict:
-    """Camera of a label row: radians, pixels, and the same angles in degrees."""
+    """Camera of a label row: radians, pixels, and the same angles in degrees; its lens when
+    the row has the lens columns (a run with lens distortion)."""
     angles = {k: float(row[k]) for k in ("roll", "pitch", "yaw", "vfov")}
-    return {
+    block = {
         **angles,
         "width": int(row["width"]),
         "height": int(row["height"]),
@@ -27,6 +29,13 @@ def camera_block(row: dict) -> dict:
         "cy": row["height"] / 2.0,
         "degrees": {k: math.degrees(v) for k, v in angles.items()},
     }
+    if "lens" in row:
+        block["lens"] = {
+            "model": row["lens"],
+            "k1": float(row["k1"]),
+            "corner_distortion": float(row["corner_distortion"]),
+        }
+    return block
 
 
 def caption_block(captions: dict | None) -> dict:
@@ -51,12 +60,15 @@ def _panorama_block(row: dict, panorama: dict) -> dict:
 
 
 def _terms_block(row: dict) -> dict:
-    return {
+    terms = {
         "roll": row["roll_term"],
         "pitch": row["pitch_term"],
         "vfov": row["vfov_term"],
         "vocabulary": row["vocabulary"],
     }
+    if "distortion_term" in row:
+        terms["distortion"] = row["distortion_term"]
+    return terms
 
 
 def cross_view(row: dict, panorama: dict, captions: dict | None = None) -> dict:
@@ -89,7 +101,7 @@ def cross_view(row: dict, panorama: dict, captions: dict | None = None) -> dict:
 def single_view(row: dict, panorama: dict, captions: dict | None = None) -> dict:
     """The json of a single-view sample from its label row and its panorama's ingest row."""
     caption = caption_block(captions)
-    camera_text = formats.camera_sentence(row["roll"], row["pitch"], row["vfov"])
+    camera_text = formats.camera_text(row["roll"], row["pitch"], row["vfov"], **row_lens(row))
     thinking = (
         formats.thinking_answer(caption["reasoning"], row["roll"], row["pitch"], row["vfov"])
         if caption["reasoning"]
@@ -139,4 +151,50 @@ def photography(row: dict, panorama: dict, captions: dict | None = None) -> dict
                 "missing": [],
             }
         },
+    }
+
+
+def sequence_step_text(step: dict) -> str:
+    """A trajectory view's text, in the cross-view style: its camera sentence, then (from the
+    second view on) the yaw deviation from the view before it, wrapped to [0, 2 pi)."""
+    sentence = formats.camera_sentence(step["roll"], step["pitch"], step["vfov"])
+    if step["member"] == 0:
+        return sentence
+    return formats.cross_view_target(step["roll"], step["pitch"], step["vfov"], step["yaw_step"])
+
+
+def sequence(row: dict, panorama: dict, captions: dict | None = None) -> dict:
+    """The json of a camera-trajectory sample (00.jpg, 01.jpg, ...: its views in order): the
+    first view's camera, and per view its absolute camera, its pose relative to the view
+    before it and its text."""
+    steps = row["steps"]
+    return {
+        "task": "sequence",
+        "view_id": row["sequence_id"],
+        "camera": camera_block(steps[0]),
+        "terms": _terms_block(steps[0]),
+        "panorama": {**_panorama_block(row, panorama), "view_index": 0},
+        "texts": {
+            "camera_sentence": formats.camera_sentence(row["roll"], row["pitch"], row["vfov"]),
+            "thinking_answer": None,
+        },
+        "captions": caption_block(captions),
+        "tasks": {},
+        "steps": [
+            {
+                "member": step["member"],
+                "image": f"{step['member']:02d}.jpg",
+                "camera": camera_block(step),
+                "relative": {
+                    "yaw": float(step["yaw_step"]),
+                    "pitch": float(step["pitch_step"]),
+                    "roll": float(step["roll_step"]),
+                    "yaw_deviation": formats.wrap_yaw(step["yaw_step"]),
+                    "rotation": [float(v) for v in step["relative_rotation"]],
+                },
+                "terms": _terms_block(step),
+                "text": sequence_step_text(step),
+            }
+            for step in steps
+        ],
     }

@@ -7,6 +7,10 @@ Layout of the shards folder:
   single.wids.json                 the dataset index (wids form): shards with sample counts
   single.plan.json                 what the shards were cut from (a changed plan rewrites them)
   stats.json, README.md            statistics and the dataset card
+With size buckets (`[render] sizes`) the single views are sharded per bucket instead, as
+single_<width>x<height>-000000.tar ... with their own index and plan, so that a loader batches
+by size. Camera trajectories go to sequence-000000.tar ..., one sample per sequence with its
+views as 00.jpg, 01.jpg, ...
 
 Shard boundaries are planned up front from file sizes (count and byte targets), so every shard
 is an independent work item, written aside and renamed: a killed run resumes where it stopped
@@ -32,6 +36,7 @@ from puffin4m.engine.atomic import remove_temporaries, write_bytes
 from puffin4m.engine.config import ShardsConfig
 from puffin4m.engine.executor import Executor
 from puffin4m.engine.layout import Layout
+from puffin4m.geometry.camera import row_lens
 from puffin4m.geometry.perspective_fields import camera_map
 from puffin4m.geometry.sampling import seeded_rng
 from puffin4m.outputs.dataset import TASK_SETS, TASKS, Dataset, TaskSet
@@ -45,6 +50,11 @@ class ShardSpec:
     task: str  # name of its TaskSet
     index: int
     rows: tuple  # label rows (dicts), in shard order
+    group: str = ""  # the shards' name: the task's, or the task and a size bucket
+
+    @property
+    def name(self) -> str:
+        return shard_name(self.group or self.task, self.index)
 
 
 def _encoded(document: dict) -> bytes:
@@ -73,7 +83,7 @@ def sample_members(
     """The members of one sample: its images, its json, optionally the main view's map."""
     members = {
         "__key__": row[task.key],
-        **{name: (render_folder / row[column]).read_bytes() for name, column in task.images},
+        **{name: (render_folder / file).read_bytes() for name, file in task.image_files(row)},
         "json": _encoded(task.document(row, panorama, captions)),
     }
     if with_maps:
@@ -85,6 +95,7 @@ def sample_members(
                 row["width"],
                 row["height"],
                 dtype=np.dtype(map_dtype),
+                **row_lens(row),
             )
         )
     return members
@@ -100,7 +111,7 @@ def write_one(
 ) -> tuple[str, int, int]:
     """Write one shard and its index into folder; returns (file name, samples, bytes)."""
     task = TASKS[spec.task]
-    name = shard_name(spec.task, spec.index)
+    name = spec.name
     captions = layout.captions([row[task.key] for row in spec.rows])
     members = (
         sample_members(
@@ -134,20 +145,26 @@ def write_one(
 
 
 def plan_shards(
-    rows: list[dict], task: str, seed: int, max_samples: int, max_bytes: int, sizes: list[int]
+    rows: list[dict],
+    task: str,
+    seed: int,
+    max_samples: int,
+    max_bytes: int,
+    sizes: list[int],
+    group: str = "",
 ) -> list[ShardSpec]:
-    """Shuffle rows (in key order) by a seeded permutation, then cut into shards by count and
-    estimated bytes."""
-    order = seeded_rng(seed, "shards", task).permutation(len(rows))
+    """Shuffle rows (in key order) by a seeded permutation (one per shard group), then cut into
+    shards by count and estimated bytes."""
+    order = seeded_rng(seed, "shards", group or task).permutation(len(rows))
     specs, current, current_bytes = [], [], 0
     for position in order:
         if current and (len(current) >= max_samples or current_bytes + sizes[position] > max_bytes):
-            specs.append(ShardSpec(task, len(specs), tuple(current)))
+            specs.append(ShardSpec(task, len(specs), tuple(current), group))
             current, current_bytes = [], 0
         current.append(rows[position])
         current_bytes += sizes[position]
     if current:
-        specs.append(ShardSpec(task, len(specs), tuple(current)))
+        specs.append(ShardSpec(task, len(specs), tuple(current), group))
     return specs
 
 
@@ -167,56 +184,68 @@ def _plan_digest(
 def write(dataset: Dataset, folder: Path, settings: ShardsConfig, executor: Executor) -> dict:
     """Write the shards of every task set whose plan is not written yet into folder, with
     their indexes, statistics and the dataset card."""
-    with_maps = settings.with_camera_maps
     folder.mkdir(parents=True, exist_ok=True)
     remove_temporaries(folder)
     summary = {}
-    for task in TASK_SETS:
-        rows = dataset.rows[task.name]
-        map_size = (
-            tar_member_bytes(_map_bytes(rows[0]["height"], rows[0]["width"], settings.map_dtype))
-            if with_maps and rows
-            else 0
-        )
-        sizes = [
-            sum(
-                tar_member_bytes(dataset.image(row, column).stat().st_size)
-                for _, column in task.images
-            )
-            + tar_member_bytes(_JSON_ESTIMATE)
-            + map_size
-            for row in rows
-        ]
-        specs = plan_shards(
-            rows, task.name, dataset.seed, settings.max_samples, settings.max_bytes, sizes
-        )
-        digest = _plan_digest(task, specs, with_maps, settings.map_dtype, dataset.layout)
-        todo = _reset_if_replanned(folder, task.name, specs, digest)
-        work = functools.partial(
-            write_one,
-            folder=folder,
-            layout=dataset.layout,
-            panoramas=dataset.panoramas,
-            with_maps=with_maps,
-            map_dtype=settings.map_dtype,
-        )
-        for _ in executor.map(work, todo, desc=f"shards {task.name}", unit="shard"):
-            pass
-        shards = [
-            (p.name, len(spec.rows), p.stat().st_size)
-            for p, spec in zip(shard_paths(folder, task.name), specs)
-        ]
-        index = wids_index(f"puffin4m-{task.name}", shards)
-        write_bytes(
-            folder / f"{task.name}.wids.json", (json.dumps(index, indent=1) + "\n").encode()
-        )
-        summary[task.name] = {"samples": len(rows), "shards": len(specs)}
+    for task in (task for task in TASK_SETS if task.name in dataset.rows):
+        for group, rows in dataset.groups(task):
+            summary[group] = _write_group(dataset, folder, settings, executor, task, group, rows)
     stats = statistics(dataset.rows[TASK_SETS[0].name], list(dataset.panoramas.values()), summary)
     write_bytes(
         folder / "stats.json", (json.dumps(stats, indent=1, sort_keys=True) + "\n").encode()
     )
     write_bytes(folder / "README.md", dataset_card(stats).encode())
     return summary
+
+
+def _write_group(
+    dataset: Dataset,
+    folder: Path,
+    settings: ShardsConfig,
+    executor: Executor,
+    task: TaskSet,
+    group: str,
+    rows: list[dict],
+) -> dict:
+    """Plan and write the shards of one group of a task (those not written yet) and its wids
+    index; its sample and shard counts."""
+    with_maps = settings.with_camera_maps
+    map_size = (
+        tar_member_bytes(_map_bytes(rows[0]["height"], rows[0]["width"], settings.map_dtype))
+        if with_maps and rows
+        else 0
+    )
+    sizes = [
+        sum(
+            tar_member_bytes((dataset.layout.render_dir / file).stat().st_size)
+            for _, file in task.image_files(row)
+        )
+        + tar_member_bytes(_JSON_ESTIMATE)
+        + map_size
+        for row in rows
+    ]
+    specs = plan_shards(
+        rows, task.name, dataset.seed, settings.max_samples, settings.max_bytes, sizes, group
+    )
+    digest = _plan_digest(task, specs, with_maps, settings.map_dtype, dataset.layout)
+    todo = _reset_if_replanned(folder, group, specs, digest)
+    work = functools.partial(
+        write_one,
+        folder=folder,
+        layout=dataset.layout,
+        panoramas=dataset.panoramas,
+        with_maps=with_maps,
+        map_dtype=settings.map_dtype,
+    )
+    for _ in executor.map(work, todo, desc=f"shards {group}", unit="shard"):
+        pass
+    shards = [
+        (p.name, len(spec.rows), p.stat().st_size)
+        for p, spec in zip(shard_paths(folder, group), specs)
+    ]
+    index = wids_index(f"puffin4m-{group}", shards)
+    write_bytes(folder / f"{group}.wids.json", (json.dumps(index, indent=1) + "\n").encode())
+    return {"samples": len(rows), "shards": len(specs)}
 
 
 def _reset_if_replanned(

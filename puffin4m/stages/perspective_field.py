@@ -18,12 +18,14 @@ from puffin4m.engine import chunks, tables
 from puffin4m.engine.errors import MissingInput
 from puffin4m.engine.layout import Layout
 from puffin4m.engine.stage import Context, Stage, chunk_status
+from puffin4m.geometry.camera import row_lens
 from puffin4m.geometry.perspective_fields import camera_map
 
 
 def map_chunk(chunk: chunks.Chunk, layout: Layout, dtype: str) -> None:
     labels = tables.read_table(layout.chunks_dir("render") / chunk.chunk_id / "labels.parquet")
     columns = ["view_id", "roll", "pitch", "vfov", "width", "height"]
+    columns += [name for name in ("lens", "k1") if name in labels.column_names]
 
     def fill(folder: Path) -> None:
         for row in labels.select(columns).to_pylist():
@@ -34,6 +36,7 @@ def map_chunk(chunk: chunks.Chunk, layout: Layout, dtype: str) -> None:
                 row["width"],
                 row["height"],
                 dtype=np.dtype(dtype),
+                **row_lens(row),
             )
             np.save(folder / f"{row['view_id']}.npy", cmap)
 

@@ -2,7 +2,9 @@
 
 Layout of OUT/render/:
   chunks/<chunk>/views/<view_id>.jpg   the crops of a chunk of panoramas
-  chunks/<chunk>/labels.parquet        their labels
+  chunks/<chunk>/labels.parquet        their labels (with the lens columns when lenses are on)
+  chunks/<chunk>/cross_view.parquet, photography.parquet, and sequences.parquet when camera
+                                       trajectories are on: the multi-view sets
   chunks/<chunk>/status.parquet        one row per panorama: ok, or failed with the reason
   chunks/<chunk>/manifest.json         (each chunk folder appears atomically, manifest included)
   labels.parquet, status.parquet       every chunk merged and sorted, when no --shard is given
@@ -26,12 +28,14 @@ from puffin4m.engine.config import PipelineConfig
 from puffin4m.engine.errors import MissingInput
 from puffin4m.engine.layout import Layout, policy_rotation
 from puffin4m.engine.stage import Context, Stage, chunk_status
-from puffin4m.geometry.camera import Camera
+from puffin4m.geometry.camera import Camera, corner_distortion, relative_rotation, row_lens
 from puffin4m.geometry.sampling import (
+    check_lenses,
     panorama_settings,
     sample_cameras,
     sample_cross_view,
     sample_photography,
+    sample_sequences,
 )
 from puffin4m.geometry.terms import load_vocabulary
 from puffin4m.imaging.panorama_io import Panorama, PanoramaError, encode_jpeg, read_panorama
@@ -87,8 +91,27 @@ def label_row(
     }
 
 
+def lens_columns(camera: Camera, vocabulary: str) -> dict:
+    """The lens columns of a label row (tables.LENS_FIELDS)."""
+    corner = corner_distortion(camera.lens, camera.k1, camera.width, camera.height, camera.focal)
+    return {
+        "lens": camera.lens,
+        "k1": camera.k1,
+        "corner_distortion": corner,
+        "distortion_term": load_vocabulary(vocabulary).distortion_term(corner),
+    }
+
+
 def camera_from_label(row: dict) -> Camera:
-    return Camera(row["roll"], row["pitch"], row["yaw"], row["vfov"], row["width"], row["height"])
+    return Camera(
+        row["roll"],
+        row["pitch"],
+        row["yaw"],
+        row["vfov"],
+        row["width"],
+        row["height"],
+        **row_lens(row),
+    )
 
 
 def _status(pano_id: str, path: str, status: str, reason: str | None = None, **facts) -> dict:
@@ -116,6 +139,7 @@ class PanoramaViews:
     labels: list[dict] = field(default_factory=list)
     cross_view: list[dict] = field(default_factory=list)
     photography: list[dict] = field(default_factory=list)
+    sequences: list[dict] = field(default_factory=list)
 
 
 def render_panorama(
@@ -140,7 +164,8 @@ def render_panorama(
     single = sample_cameras(config.seed, item.pano_id, info.width, settings)
     pair = sample_cross_view(config.seed, item.pano_id, settings)
     groups = sample_photography(config.seed, item.pano_id, settings)
-    cameras = single + pair + [camera for group in groups for camera in group]
+    trajectories = sample_sequences(config.seed, item.pano_id, settings)
+    cameras = single + pair + [camera for group in groups + trajectories for camera in group]
     rotation = None if item.rotation is None else np.reshape(item.rotation, (3, 3))
     views = iter(render_views(panorama_image(pano), cameras, rotation))
     writer = functools.partial(_write_view, folder=folder, chunk_id=chunk_id, settings=settings)
@@ -159,10 +184,19 @@ def render_panorama(
                 invalid,
                 chunk_id,
             )
+            if settings.distorted:
+                row.update(lens_columns(camera, settings.vocabulary))
             writer(row["view_id"], view)
             labels.append(row)
     pair_views = [next(views) for _ in pair]
     group_views = [[next(views) for _ in group] for group in groups]
+    trajectory_views = [[next(views) for _ in path] for path in trajectories]
+    sequences = [
+        row
+        for q, (path, views_q) in enumerate(zip(trajectories, trajectory_views))
+        if complete(views_q)
+        for row in sequence_rows(item.pano_id, q, path, views_q, writer, settings)
+    ]
     pairs = (
         cross_view_rows(item.pano_id, pair, pair_views, writer, settings)
         if pair and complete(pair_views)
@@ -174,7 +208,9 @@ def render_panorama(
         if complete(views_g)
         for row in photography_rows(item.pano_id, g, group, views_g, writer, settings)
     ]
-    incomplete = (bool(pair) and not pairs) + sum(not complete(v) for v in group_views)
+    incomplete = (bool(pair) and not pairs) + sum(
+        not complete(v) for v in group_views + trajectory_views
+    )
     status = _status(
         item.pano_id,
         item.path,
@@ -186,7 +222,7 @@ def render_panorama(
         groups=len({r["group_id"] for r in members}),
         sets_invalid=incomplete,
     )
-    return PanoramaViews(status, labels, pairs, members)
+    return PanoramaViews(status, labels, pairs, members, sequences)
 
 
 def _write_view(key: str, view: np.ndarray, folder: Path, chunk_id: str, settings) -> str:
@@ -235,6 +271,38 @@ def cross_view_rows(
     return rows
 
 
+def sequence_rows(
+    pano_id: str, index: int, cameras: list[Camera], views: list[np.ndarray], writer, settings
+) -> list[dict]:
+    """One row per view of a camera trajectory: its camera and its pose relative to the view
+    before it (yaw, pitch and roll steps, and the relative rotation)."""
+    sequence_id = f"{pano_id}_q{index}"
+    vocabulary = load_vocabulary(settings.vocabulary)
+    rows = []
+    for member, (camera, view) in enumerate(zip(cameras, views)):
+        previous = cameras[max(member - 1, 0)]
+        view_key = f"{sequence_id}_{member:02d}"
+        rows.append(
+            {
+                "view_id": view_key,
+                "sequence_id": sequence_id,
+                "pano_id": pano_id,
+                "member": member,
+                "file": writer(view_key, view),
+                **{k: getattr(camera, k) for k in ("roll", "pitch", "yaw", "vfov")},
+                "width": camera.width,
+                "height": camera.height,
+                "focal": camera.focal,
+                "yaw_step": formats.yaw_offset(previous.yaw, camera.yaw),
+                "pitch_step": camera.pitch - previous.pitch,
+                "roll_step": camera.roll - previous.roll,
+                "relative_rotation": relative_rotation(previous, camera).ravel().tolist(),
+                **_term_columns(vocabulary, camera),
+            }
+        )
+    return rows
+
+
 def photography_rows(
     pano_id: str, index: int, cameras: list[Camera], views: list[np.ndarray], writer, settings
 ) -> list[dict]:
@@ -268,7 +336,7 @@ def render_chunk(chunk: chunks.Chunk, layout: Layout, config: PipelineConfig) ->
     def fill(folder: Path) -> None:
         (folder / "views").mkdir()
         results = [render_panorama(item, folder, chunk.chunk_id, config) for item in chunk.items]
-        for name, schema in OUTPUT_TABLES.items():
+        for name, schema in output_tables(config).items():
             rows = [row for result in results for row in getattr(result, name)]
             tables.write_table(folder / f"{name}.parquet", rows, schema)
         tables.write_table(
@@ -278,15 +346,21 @@ def render_chunk(chunk: chunks.Chunk, layout: Layout, config: PipelineConfig) ->
     chunks.write_chunk(layout.chunks_dir("render"), chunk, fill)
 
 
-OUTPUT_TABLES = {
-    "labels": tables.LABELS,
-    "cross_view": tables.CROSS_VIEW,
-    "photography": tables.PHOTOGRAPHY,
-}
+def output_tables(config: PipelineConfig) -> dict:
+    """Table name -> schema of what a render chunk writes."""
+    return {
+        "labels": tables.labels_schema(config.render.distorted),
+        "cross_view": tables.CROSS_VIEW,
+        "photography": tables.PHOTOGRAPHY,
+        **({"sequences": tables.SEQUENCES} if config.render.sequences else {}),
+    }
+
+
 SORT_KEYS = {
     "labels": ["pano_id", "view_index"],
     "cross_view": ["pair_id"],
     "photography": ["view_id"],
+    "sequences": ["view_id"],
 }
 
 
@@ -354,6 +428,7 @@ def has_failures(folder: Path) -> bool:
 
 def render(ctx: Context) -> dict:
     """Render every chunk not done yet (of this --shard only, if given); merge without --shard."""
+    check_lenses(ctx.config.render)
     planned = chunks.panorama_chunks(ctx.layout, ctx.config)
     work = functools.partial(render_chunk, layout=ctx.layout, config=ctx.config)
     ran = chunks.run_chunks(
@@ -366,11 +441,11 @@ def render(ctx: Context) -> dict:
     )
     summary = {"chunks": len(planned), "chunks_run": ran}
     if ctx.shard is None:
-        summary.update(merge(ctx.layout, planned))
+        summary.update(merge(ctx.layout, planned, ctx.config))
     return summary
 
 
-def merge(layout: Layout, planned: list[chunks.Chunk]) -> dict:
+def merge(layout: Layout, planned: list[chunks.Chunk], config: PipelineConfig) -> dict:
     """labels.parquet and status.parquet from the planned chunks, plus ingest's rejections."""
     rejected = [
         _status(item.pano_id, item.path, "failed", reason)
@@ -386,7 +461,7 @@ def merge(layout: Layout, planned: list[chunks.Chunk]) -> dict:
             rejected,
         )
     }
-    for name, schema in OUTPUT_TABLES.items():
+    for name, schema in output_tables(config).items():
         merged[name] = chunks.merged_table(
             layout.chunks_dir("render"), planned, f"{name}.parquet", schema, SORT_KEYS[name]
         )
@@ -400,6 +475,11 @@ def merge(layout: Layout, planned: list[chunks.Chunk]) -> dict:
         "views": labels.num_rows,
         "pairs": merged["cross_view"].num_rows,
         "groups": len(set(merged["photography"]["group_id"].to_pylist())),
+        **(
+            {"sequences": len(set(merged["sequences"]["sequence_id"].to_pylist()))}
+            if "sequences" in merged
+            else {}
+        ),
         "views_invalid": int(pc.sum(status["views_invalid"]).as_py() or 0),
     }
 

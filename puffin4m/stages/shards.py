@@ -1,7 +1,7 @@
 """Stage `shards`: every training sample joined into WebDataset tar shards per task set.
 
-The samples are the rows of the render stage's tables (single views, cross-view pairs) and
-the aesthetic stage's labelled groups, from training panoramas only: the split is an
+The samples are the rows of the render stage's tables (single views, cross-view pairs, camera
+trajectories when it drew them) and the aesthetic stage's labelled groups, from training panoramas only: the split is an
 allow-list (no split, no shards), so a held-out or later-ingested panorama never leaks into
 training. The format is `puffin4m.outputs.webdataset`; `dataset(ctx)` is what every writer
 (`puffin4m export --layout NAME`) takes.
@@ -31,6 +31,27 @@ def guidance_rows(layout: Layout) -> list[dict]:
     ]
 
 
+def sequence_rows(layout: Layout) -> list[dict]:
+    """One row per camera trajectory: the first view's camera, the files and every view's row."""
+    sequences: dict[str, list[dict]] = {}
+    for row in layout.render_rows("sequences"):
+        sequences.setdefault(row["sequence_id"], []).append(row)
+    camera = ("roll", "pitch", "yaw", "vfov", "width", "height", "focal")
+    rows = []
+    for sequence_id, views in sequences.items():
+        steps = sorted(views, key=lambda row: row["member"])
+        rows.append(
+            {
+                "sequence_id": sequence_id,
+                "pano_id": steps[0]["pano_id"],
+                **{k: steps[0][k] for k in camera},
+                "files": [step["file"] for step in steps],
+                "steps": steps,
+            }
+        )
+    return rows
+
+
 RENDER_TABLES = {"single": "labels", "cross_view": "cross_view"}  # task set -> render table
 
 
@@ -38,7 +59,14 @@ def task_rows(layout: Layout, task: TaskSet) -> list[dict]:
     """Every row of a task set, any panorama."""
     if task.name == "photography":
         return guidance_rows(layout)
+    if task.name == "sequence":
+        return sequence_rows(layout)
     return layout.render_rows(RENDER_TABLES[task.name])
+
+
+def made(layout: Layout, task: TaskSet) -> bool:
+    """Whether the run makes samples of a task: camera trajectories only when render drew them."""
+    return task.name != "sequence" or layout.render_table("sequences").is_file()
 
 
 def training_rows(layout: Layout, task: TaskSet = TASK_SETS[0]) -> list[dict]:
@@ -53,9 +81,14 @@ def dataset(ctx: Context) -> Dataset:
     ingested = ctx.layout.ingest_table().to_pylist()
     return Dataset(
         ctx.layout,
-        {task.name: training_rows(ctx.layout, task) for task in TASK_SETS},
+        {
+            task.name: training_rows(ctx.layout, task)
+            for task in TASK_SETS
+            if made(ctx.layout, task)
+        },
         {row["pano_id"]: row for row in ingested},
         ctx.config.seed,
+        ctx.config.render.sizes,
     )
 
 

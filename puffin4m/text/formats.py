@@ -3,6 +3,9 @@
 Numbers are radians with 4 decimals, as Puffin's loaders parse them:
 
 - camera sentence: `The camera parameters (roll, pitch, and field-of-view) are: 0.1745, 0.3491, 1.0472.`
+- camera sentence of a distorted view (a pinhole view's is the one above, unchanged): the
+  camera sentence, then `The lens distortion (model and k1) is: simple_radial, -0.1500.`
+  (the model's name in camera.LENS_MODELS and GeoCalib's focal-normalised k1, 4 decimals)
 - thinking answer: `<think>...</think><answer>0.1745, 0.3491, 1.0472</answer>`
 - cross-view target: the camera sentence, then `The deviation of the camera yaw angle is 1.5708.`
   (yaw difference wrapped to [0, 2 pi))
@@ -28,6 +31,9 @@ _CAMERA = re.compile(
     r"The camera parameters \(roll, pitch, and field-of-view\) are:\s*" + _LIST + r"\s*\."
 )
 _ANSWER = re.compile(r"<think>(.*?)</think>\s*<answer>\s*" + _LIST + r"\s*</answer>", re.S)
+_LENS = re.compile(
+    r"The lens distortion \(model and k1\) is:\s*([a-z_]+)\s*,\s*" + _NUMBER + r"\s*\."
+)
 _YAW = re.compile(r"The deviation of the camera yaw angle is\s*" + _NUMBER + r"\s*\.")
 _GUIDANCE = re.compile(
     r"The deviation of the camera yaw and pitch angles of the target view are:"
@@ -56,6 +62,19 @@ def _numbers(roll: float, pitch: float, vfov: float) -> str:
 def camera_sentence(roll: float, pitch: float, vfov: float) -> str:
     """`The camera parameters (roll, pitch, and field-of-view) are: r, p, v.`"""
     return f"The camera parameters (roll, pitch, and field-of-view) are: {_numbers(roll, pitch, vfov)}."
+
+
+def lens_sentence(lens: str, k1: float) -> str:
+    """`The lens distortion (model and k1) is: <model>, <k1>.`"""
+    return f"The lens distortion (model and k1) is: {lens}, {radians_text(k1)}."
+
+
+def camera_text(
+    roll: float, pitch: float, vfov: float, lens: str = "pinhole", k1: float = 0.0
+) -> str:
+    """The camera sentence, followed by the lens sentence unless the view is a pinhole."""
+    sentence = camera_sentence(roll, pitch, vfov)
+    return sentence if lens == "pinhole" else f"{sentence} {lens_sentence(lens, k1)}"
 
 
 def thinking_answer(reasoning: str, roll: float, pitch: float, vfov: float) -> str:
@@ -113,6 +132,12 @@ def _search(pattern: re.Pattern, text: str, what: str) -> re.Match:
 def parse_camera_sentence(text: str) -> CameraNumbers:
     """(roll, pitch, vfov) from the first camera sentence in the text."""
     return CameraNumbers(*map(float, _search(_CAMERA, text, "camera sentence").groups()))
+
+
+def parse_lens_sentence(text: str) -> tuple[str, float]:
+    """(model, k1) from the lens sentence in the text; ("pinhole", 0.0) when it has none."""
+    match = _LENS.search(text)
+    return ("pinhole", 0.0) if match is None else (match.group(1), float(match.group(2)))
 
 
 def parse_thinking_answer(text: str) -> tuple[str, CameraNumbers]:

@@ -24,6 +24,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+from puffin4m.geometry.camera import row_lens
 from puffin4m.text import formats
 from puffin4m.text.prompts import load_prompt
 
@@ -55,7 +56,8 @@ def description(captions: Mapping[str, str]) -> tuple[str | None, tuple[str, ...
 
 
 def _camera(label: Mapping) -> str:
-    return formats.camera_sentence(label["roll"], label["pitch"], label["vfov"])
+    """The camera sentence, with the lens sentence for a distorted view."""
+    return formats.camera_text(label["roll"], label["pitch"], label["vfov"], **row_lens(label))
 
 
 def _cross_view(initial: Mapping, target: Mapping) -> str:
