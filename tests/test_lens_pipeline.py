@@ -4,6 +4,7 @@ perspective-field stage, distortion terms, and preview tiles with the curved hor
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -119,12 +120,33 @@ def test_the_camera_sentence_of_a_distorted_view_adds_the_lens_and_a_pinhole_kee
     )
     text = texts.camera_text(0.1745, 0.3491, 1.0472, "simple_radial", -0.15)
     assert text == (
-        "The camera parameters (roll, pitch, and field-of-view) are: 0.1745, 0.3491, "
-        "1.0472. The lens distortion (model and k1) is: simple_radial, -0.1500."
+        "The lens distortion (model and k1) is: simple_radial, -0.1500. The camera parameters "
+        "(roll, pitch, and field-of-view) are: 0.1745, 0.3491, 1.0472."
     )
     assert texts.parse_camera_sentence(text) == (0.1745, 0.3491, 1.0472)
     assert texts.parse_lens_sentence(text) == ("simple_radial", -0.15)
     assert texts.parse_lens_sentence(texts.camera_sentence(0.1, 0.2, 0.3)) == ("pinhole", 0.0)
+
+
+def puffin_parse_camera_params(text: str) -> tuple[float, float, float]:
+    """Puffin's `parse_camera_params` in its 'base' mode, copied faithfully
+    (KangLiao929/Puffin, scripts/camera/utils/text.py at 6a0ae61b5e79caa1d2119a31311ece7170022cc7):
+    the three numbers after `are:` at the end of the text."""
+    pat_base = re.compile(
+        r"are:\s*([+-]?\d+(?:\.\d+)?)\s*,\s*"
+        r"([+-]?\d+(?:\.\d+)?)\s*,\s*"
+        r"([+-]?\d+(?:\.\d+)?)[\.\s]*$"
+    )
+    m = pat_base.search(text)
+    if not m:
+        raise ValueError("No camera parameters found using mode 'base'.")
+    return float(m.group(1)), float(m.group(2)), float(m.group(3))
+
+
+def test_puffins_parser_reads_the_camera_numbers_of_a_distorted_view():
+    for lens, k1 in (("pinhole", 0.0), ("simple_radial", -0.15), ("simple_divisional", 0.2)):
+        text = "A room with a window. " + texts.camera_text(0.1745, -0.3491, 1.0472, lens, k1)
+        assert puffin_parse_camera_params(text) == (0.1745, -0.3491, 1.0472)
 
 
 @pytest.fixture(scope="module")

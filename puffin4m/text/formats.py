@@ -3,9 +3,10 @@
 Numbers are radians with 4 decimals, as Puffin's loaders parse them:
 
 - camera sentence: `The camera parameters (roll, pitch, and field-of-view) are: 0.1745, 0.3491, 1.0472.`
-- camera sentence of a distorted view (a pinhole view's is the one above, unchanged): the
-  camera sentence, then `The lens distortion (model and k1) is: simple_radial, -0.1500.`
-  (the model's name in camera.LENS_MODELS and GeoCalib's focal-normalised k1, 4 decimals)
+- camera sentence of a distorted view (a pinhole view's is the one above, unchanged):
+  `The lens distortion (model and k1) is: simple_radial, -0.1500.`, then the camera sentence
+  (the model's name in camera.LENS_MODELS and GeoCalib's focal-normalised k1, 4 decimals);
+  the camera sentence stays last, where Puffin's parser looks for its three numbers
 - thinking answer: `<think>...</think><answer>0.1745, 0.3491, 1.0472</answer>`
 - cross-view target: the camera sentence, then `The deviation of the camera yaw angle is 1.5708.`
   (yaw difference wrapped to [0, 2 pi))
@@ -72,9 +73,10 @@ def lens_sentence(lens: str, k1: float) -> str:
 def camera_text(
     roll: float, pitch: float, vfov: float, lens: str = "pinhole", k1: float = 0.0
 ) -> str:
-    """The camera sentence, followed by the lens sentence unless the view is a pinhole."""
+    """The camera sentence, after the lens sentence unless the view is a pinhole (so the three
+    numbers still end the text, as Puffin's parser reads them)."""
     sentence = camera_sentence(roll, pitch, vfov)
-    return sentence if lens == "pinhole" else f"{sentence} {lens_sentence(lens, k1)}"
+    return sentence if lens == "pinhole" else f"{lens_sentence(lens, k1)} {sentence}"
 
 
 def thinking_answer(reasoning: str, roll: float, pitch: float, vfov: float) -> str:
