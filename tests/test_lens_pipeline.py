@@ -5,6 +5,8 @@ perspective-field stage, distortion terms, and preview tiles with the curved hor
 import json
 import math
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +20,7 @@ from puffin4m.engine.executor import Executor
 from puffin4m.engine.stage import Inputs
 from puffin4m.engine.tables import read_table
 from puffin4m.geometry.camera import corner_distortion, gravity_in_camera, k1_hat_limits, undistort
-from puffin4m.geometry.perspective_fields import camera_map, horizon_polylines
+from puffin4m.geometry.perspective_fields import camera_map, horizon_polylines, perspective_field
 from puffin4m.geometry.sampling import check_lenses, sample_cameras
 from puffin4m.geometry.terms import load_vocabulary
 from puffin4m.imaging import synth
@@ -251,3 +253,68 @@ def test_the_report_shows_the_lenses_of_a_distorted_run_only(distorted_run, tmp_
     assert camera_section(pinhole, config)["lenses"] is None
     html = render_html(gather(distorted_run, config, count=4))
     assert "lens models, k1_hat histograms and distortion terms" in html
+
+
+def test_the_puffin_export_of_distorted_views_carries_their_lens(distorted_run, tmp_path):
+    torch = pytest.importorskip("torch")
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "puffin4m",
+            "export",
+            "--layout",
+            "puffin",
+            str(distorted_run),
+            str(tmp_path / "puffin"),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 0, result.stderr
+    labels = {
+        row["view_id"]: row
+        for row in read_table(distorted_run / "render" / "labels.parquet").to_pylist()
+    }
+    for record in json.loads((tmp_path / "puffin" / "summary.json").read_text()):
+        row = labels[Path(record["image"]).stem]
+        caption = json.loads(
+            (tmp_path / "puffin" / "cap_folder" / record["annotation"]).read_text()
+        )
+        assert texts.parse_lens_sentence(caption["caption"]) == (row["lens"], round(row["k1"], 4))
+        field = torch.load(tmp_path / "puffin" / "cam_folder" / record["camera"]).numpy()
+        expected = perspective_field(
+            row["roll"],
+            row["pitch"],
+            row["vfov"],
+            row["width"],
+            row["height"],
+            row["lens"],
+            row["k1"],
+        )
+        np.testing.assert_allclose(field, expected, atol=1e-6)
+
+
+def test_an_unknown_lens_is_one_error_line(tmp_path):
+    panos = tmp_path / "panoramas"
+    panos.mkdir()
+    write_image(panos / "room.jpg", synth.to_srgb8(synth.room(256, 1)))
+    (tmp_path / "bad.toml").write_text(CONFIG.replace('"simple_divisional"]', '"fisheye"]'))
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "puffin4m",
+            "run",
+            "--pano-dir",
+            str(panos),
+            "--out",
+            str(tmp_path / "out"),
+            "--config",
+            str(tmp_path / "bad.toml"),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines()[-1].startswith("Error: render.lens_models: unknown")
