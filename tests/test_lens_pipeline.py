@@ -318,3 +318,4 @@ def test_an_unknown_lens_is_one_error_line(tmp_path):
     )
     assert result.returncode == 2
     assert result.stderr.strip().splitlines()[-1].startswith("Error: render.lens_models: unknown")
+    assert not (tmp_path / "out").exists()  # refused before any stage ran

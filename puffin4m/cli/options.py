@@ -21,6 +21,7 @@ from puffin4m.engine.config import PipelineConfig, load_config
 from puffin4m.engine.errors import BadArguments
 from puffin4m.engine.executor import KINDS, Executor
 from puffin4m.engine.stage import AnswerSource
+from puffin4m.geometry.sampling import check_lenses
 
 
 def apply(*decorators: Callable) -> Callable:
@@ -40,7 +41,9 @@ def config_option(help: str = "Pipeline config (TOML), e.g. pipelines/puffin4m.t
     def decorate(command):
         @functools.wraps(command)
         def wrapper(*args, config_path, **kwargs):
-            return command(*args, config=load_config(config_path), **kwargs)
+            config = load_config(config_path)
+            check_lenses(config.render)  # the lens models and k1 limits are geometry's
+            return command(*args, config=config, **kwargs)
 
         option = click.option(
             "--config",
