@@ -7,15 +7,24 @@ Horizons come from `perspective_fields.horizon_segment`.
 from __future__ import annotations
 
 import io
+from typing import TYPE_CHECKING
 
 import numpy as np
-from matplotlib.figure import Figure
 
+from puffin4m.engine.extras import require
 from puffin4m.geometry.perspective_fields import horizon_segment
 from puffin4m.geometry.terms import PARAMETERS
 
+if TYPE_CHECKING:
+    import matplotlib.figure
 
-def _png(figure: Figure) -> bytes:
+
+def Figure(*args, **kwargs) -> matplotlib.figure.Figure:
+    """A matplotlib Figure, no pyplot state: matplotlib is imported when a plot is drawn."""
+    return require("matplotlib.figure", "plotting").Figure(*args, **kwargs)
+
+
+def _png(figure: matplotlib.figure.Figure) -> bytes:
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png", dpi=100, bbox_inches="tight")
     return buffer.getvalue()

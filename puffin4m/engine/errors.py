@@ -21,3 +21,7 @@ class MissingInput(UserError, FileNotFoundError):
 
 class BadArguments(UserError, ValueError):
     """Options or arguments that do not fit together, or name something that does not exist."""
+
+
+class MissingExtra(UserError, ImportError):
+    """An optional dependency that a command needs is not installed: names the extra to add."""

@@ -12,9 +12,12 @@ import multiprocessing
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
+from types import ModuleType
 from typing import Any
 
 from tqdm import tqdm
+
+from puffin4m.engine.extras import require
 
 KINDS = ("local", "ray")
 
@@ -57,15 +60,16 @@ class Executor:
         items = list(items)
         if not items:
             return
+        ray = _ray_session(self.workers, self.ray_address) if self.kind == "ray" else None
         with tqdm(total=len(items), desc=desc, unit=unit, dynamic_ncols=True, leave=False) as bar:
-            for result in self._results(function, items):
+            for result in (
+                _ray_results(ray, function, items) if ray else self._local(function, items)
+            ):
                 yield result
                 bar.update()
 
-    def _results(self, function, items) -> Iterator[Any]:
-        if self.kind == "ray":
-            yield from _ray_results(function, items, self.workers, self.ray_address)
-        elif self.workers == 1 or len(items) == 1:
+    def _local(self, function, items) -> Iterator[Any]:
+        if self.workers == 1 or len(items) == 1:
             yield from map(function, items)
         else:
             with ProcessPoolExecutor(
@@ -83,9 +87,9 @@ def _context() -> multiprocessing.context.BaseContext:
     return context
 
 
-def _ray_results(function, items, workers: int, address: str | None) -> Iterator[Any]:
-    import ray
-
+def _ray_session(workers: int, address: str | None) -> ModuleType:
+    """ray, connected to the cluster at `address` (a local one of `workers` CPUs when None)."""
+    ray = require("ray", "--executor ray")
     if not ray.is_initialized():
         ray.init(
             address=address,
@@ -94,6 +98,10 @@ def _ray_results(function, items, workers: int, address: str | None) -> Iterator
             log_to_driver=False,
             configure_logging=False,
         )
+    return ray
+
+
+def _ray_results(ray: ModuleType, function, items) -> Iterator[Any]:
     task = ray.remote(num_cpus=1)(_call_in_worker)
     pending = [task.remote(function, item) for item in items]
     while pending:

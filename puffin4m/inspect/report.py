@@ -22,13 +22,13 @@ from pathlib import Path
 import cv2
 import jinja2
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
 from puffin4m import pipeline
+from puffin4m.benchmarks.plots import Figure
 from puffin4m.engine import tables
 from puffin4m.engine.atomic import write_bytes
 from puffin4m.engine.config import PipelineConfig
+from puffin4m.engine.extras import require
 from puffin4m.engine.layout import Layout
 from puffin4m.engine.stage import reason_kind
 from puffin4m.geometry.sampling import k1_hat_range
@@ -68,7 +68,7 @@ _TEMPLATES = jinja2.Environment(
 def png_data_uri(figure: Figure) -> str:
     """A matplotlib figure rendered by Agg as a PNG data URI."""
     buffer = io.BytesIO()
-    FigureCanvasAgg(figure).print_png(buffer)
+    require("matplotlib.backends.backend_agg", "plotting").FigureCanvasAgg(figure).print_png(buffer)
     return "data:image/png;base64," + base64.b64encode(buffer.getvalue()).decode()
 
 
@@ -561,5 +561,6 @@ def write_report(
     out: str | Path, dest: str | Path, config: PipelineConfig, count: int = 64, seed: int = 0
 ) -> Path:
     """Gather, render and write the report of `out` to `dest` (appearing atomically)."""
+    require("matplotlib", "the report")  # before gathering, which takes a while
     write_bytes(dest, render_html(gather(out, config, count, seed)).encode())
     return Path(dest)

@@ -32,3 +32,10 @@ def camera_map_from_sample(sample: dict, dtype=np.float32) -> np.ndarray:
         lens=lens.get("model", "pinhole"),
         k1=lens.get("k1", 0.0),
     )
+
+
+def with_camera_map(sample: dict) -> dict:
+    """The sample with "camera_map" added (float32, from its json): a webdataset `.map`
+    step, importable so DataLoader workers can run it."""
+    sample["camera_map"] = camera_map_from_sample(sample)
+    return sample

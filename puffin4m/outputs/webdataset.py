@@ -432,12 +432,44 @@ Camera histograms (5-degree bins) are in `stats.json`; the median upsampling fac
 
 ## Reading
 
+With Hugging Face `datasets` (every member decoded: images as PIL images, json as a dict):
+
 ```python
+from datasets import load_dataset
+
+from puffin4m.outputs.reader import camera_map_from_sample
+
+dataset = load_dataset("webdataset", data_files={{"train": "{task}-*.tar"}}, split="train")
+sample = dataset[0]
+image, labels = sample["jpg"], sample["json"]
+camera_map = camera_map_from_sample(sample)  # (3, h, w) float32, from the json's camera
+```
+
+Streaming into a torch `DataLoader` with `webdataset`, each worker reading its own shards:
+
+```python
+import torch
 import webdataset as wds
-dataset = wds.WebDataset("{_shard_range(task, shards)}").decode("rgb")
+
+from puffin4m.outputs.reader import with_camera_map
+
+dataset = (
+    wds.WebDataset("{_shard_range(task, shards)}", shardshuffle=False)
+    .decode("rgb")  # jpg: float (h, w, 3) in [0, 1]; json: dict; camera.npy: array
+    .map(with_camera_map)  # adds "camera_map", computed from the json's camera
+)
+loader = torch.utils.data.DataLoader(dataset, batch_size=None, num_workers=4)
+for sample in loader:
+    image, camera_map, labels = sample["jpg"], sample["camera_map"], sample["json"]
+```
+
+Random access with `wids` (one index per task):
+
+```python
 import wids
+
 dataset = wids.ShardListDataset("{task}.wids.json")
-from puffin4m.outputs.reader import camera_map_from_sample  # the camera map of any sample
+sample = dataset[0]  # ".jpg": a PIL image, ".json": a dict
 ```
 """
 

@@ -24,11 +24,14 @@ import random
 import time
 from collections import Counter
 from dataclasses import dataclass
-
-import aiohttp
+from typing import TYPE_CHECKING
 
 from puffin4m.engine.errors import UserError
+from puffin4m.engine.extras import require
 from puffin4m.vlm.requests import Request, Verdict, endpoint_url
+
+if TYPE_CHECKING:
+    import aiohttp
 
 FATAL_STATUS = {401, 403, 404}
 REFUSED_STATUS = {400, 413, 422}  # the request itself is wrong: settled, never retried
@@ -121,8 +124,10 @@ class ChatClient:
             self._headers["Authorization"] = f"Bearer {api_key}"
         self._session: aiohttp.ClientSession | None = None
         self._slots: asyncio.Semaphore | None = None
+        self._aiohttp = require("aiohttp", "a vision-language model endpoint")
 
     async def __aenter__(self) -> ChatClient:
+        aiohttp = self._aiohttp
         self._slots = asyncio.Semaphore(self.concurrency)
         connector = aiohttp.TCPConnector(limit=self.concurrency)
         timeout = aiohttp.ClientTimeout(total=self.policy.timeout_s)
@@ -163,7 +168,7 @@ class ChatClient:
                 retry_after = retry_after_seconds(response.headers.get("Retry-After"))
         except asyncio.TimeoutError:
             return _Attempt(reason=f"timeout after {self.policy.timeout_s:g} s")
-        except aiohttp.ClientError as error:
+        except self._aiohttp.ClientError as error:
             return _Attempt(reason=f"connection error ({type(error).__name__})")
         if status in FATAL_STATUS:
             raise EndpointError(

@@ -26,10 +26,13 @@ import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
-from aiohttp import web
-
+from puffin4m.engine.extras import require
 from puffin4m.vlm.requests import data_key, has_image, prompt_of, request_key
+
+if TYPE_CHECKING:
+    from aiohttp import web
 
 HTTP_FAULTS = (
     "rate_limit",
@@ -169,6 +172,7 @@ class ChatServer:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._thread: threading.Thread | None = None
         self._runner: web.AppRunner | None = None
+        self._web = require("aiohttp.web", "the dry-run chat server")
 
     @property
     def url(self) -> str:
@@ -178,6 +182,7 @@ class ChatServer:
         return [s for s in self.log if s.key == key]
 
     async def _handle(self, request: web.Request) -> web.StreamResponse:
+        web = self._web
         data = await request.read()
         key = data_key(data)  # the client's key: it sends canonical JSON
         try:
@@ -234,6 +239,7 @@ class ChatServer:
         return text, "stop"
 
     async def _start(self) -> None:
+        web = self._web
         app = web.Application(client_max_size=64 * 2**20)
         for path in ("/v1/chat/completions", "/chat/completions"):
             app.router.add_post(path, self._handle)
