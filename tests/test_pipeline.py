@@ -5,8 +5,10 @@ import json
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -198,6 +200,94 @@ def test_ray_executor_gives_the_same_bytes(tmp_path, pano_dir, config_path, refe
     )
     assert result.returncode == 0, result.stderr
     assert tree_bytes(tmp_path) == tree_bytes(reference)
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+@pytest.fixture
+def ray_cluster():
+    """A running Ray cluster of 2 CPUs on loopback, started as a user would start one
+    (`ray start --head`); yields (address, environment). It is stopped by signalling the
+    `ray start --block` process group this fixture started (`ray stop` would end every Ray
+    process on the machine)."""
+    pytest.importorskip("ray")
+    port = _free_port()
+    temp = Path(tempfile.mkdtemp(prefix="ray-", dir="/tmp"))  # short: Ray's socket paths
+    environment = {
+        **os.environ,
+        "PYTHONPATH": str(Path(__file__).resolve().parents[1]),
+        "RAY_USAGE_STATS_ENABLED": "0",
+        "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0",  # Ray then keeps 127.0.0.1 as the node address
+    }
+    log = temp / "head.log"
+    with open(log, "wb") as handle:
+        head = subprocess.Popen(
+            [
+                str(Path(sys.executable).parent / "ray"),
+                "start",
+                "--head",
+                "--block",
+                "--port",
+                str(port),
+                "--num-cpus",
+                "2",
+                "--node-ip-address",
+                "127.0.0.1",
+                "--include-dashboard",
+                "false",
+                "--disable-usage-stats",
+                "--temp-dir",
+                str(temp),
+            ],
+            env=environment,
+            stdout=handle,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+    try:
+        deadline = time.monotonic() + 180
+        while b"Ray runtime started" not in log.read_bytes():
+            if head.poll() is not None or time.monotonic() > deadline:
+                pytest.fail(f"ray start --head failed:\n{log.read_text()[-3000:]}")
+            time.sleep(0.5)
+        yield f"127.0.0.1:{port}", environment, temp
+    finally:
+        os.killpg(head.pid, signal.SIGTERM)
+        try:
+            head.wait(timeout=120)
+        except subprocess.TimeoutExpired:
+            os.killpg(head.pid, signal.SIGKILL)
+            head.wait()
+        shutil.rmtree(temp, ignore_errors=True)
+
+
+def test_an_existing_ray_cluster_gives_the_same_bytes(
+    tmp_path, pano_dir, config_path, reference, ray_cluster
+):
+    address, environment, temp = ray_cluster
+    result = cli(
+        "run",
+        "--pano-dir",
+        pano_dir,
+        "--out",
+        tmp_path,
+        "--config",
+        config_path,
+        "--executor",
+        "ray",
+        "--ray-address",
+        address,
+        env=environment,
+        timeout=600,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert tree_bytes(tmp_path) == tree_bytes(reference)
+    # the chunks ran in the cluster's own workers
+    assert list(temp.glob("session_*/logs/worker-*.out"))
 
 
 def test_killed_runs_resume_to_the_same_bytes(tmp_path, pano_dir, config_path, reference):
