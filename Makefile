@@ -18,7 +18,8 @@ LICENSE ?=
 
 .PHONY: install test lint shards bench schemas clean
 
-# One stamp per set of extras: `make shards` needs no test or bench dependencies. The extras
+# One stamp per set of extras: `make shards` needs the core dependencies only ([base] adds
+# nothing; tests/test_extras.py runs the demo with nothing else importable). The extras
 # that need torch get the CPU build first, so that the range in pyproject.toml adds nothing.
 TORCH ?= torch==2.13.0
 $(VENV)/.installed-%: pyproject.toml

@@ -1,9 +1,12 @@
-"""Pipeline benchmarks: whole-pipeline throughput with 1 and 2 workers, shard writing against
-`tar`, and peak memory at 10 vs 100 panoramas (it must stay flat)."""
+"""Pipeline benchmarks: whole-pipeline throughput with 1 and 2 workers on the local executor and
+on Ray, shard writing against `tar`, and peak memory at 10 vs 100 panoramas (it must stay flat)."""
 
 from __future__ import annotations
 
+import importlib.util
+import os
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -13,6 +16,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_PANORAMAS = ROOT.parent / "shared" / "panoramas"  # real panoramas, when present
 RECIPE = ROOT / "pipelines" / "puffin4m.toml"
+# Ray on loopback, no usage report
+RAY_ENVIRONMENT = {"RAY_USAGE_STATS_ENABLED": "0", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
 
 
 def _cli(*args: object) -> float:
@@ -23,6 +28,7 @@ def _cli(*args: object) -> float:
         check=True,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
+        env={**os.environ, **RAY_ENVIRONMENT},
     )
     return time.perf_counter() - start
 
@@ -43,38 +49,56 @@ def _synthetic_panoramas(folder: Path, count: int, width: int = 1024) -> Path:
 
 
 def throughput(work: Path, quick: bool) -> dict:
-    """Panoramas per second of `puffin4m run` (full recipe) with 1 and 2 workers."""
+    """Panoramas per second of `puffin4m run` (full recipe) with 1 and 2 workers, on the local
+    executor and on Ray (a cluster of that many CPUs started by the run: its start-up counts);
+    medians of 3 runs each (1 with --quick)."""
     panoramas = (
         SHARED_PANORAMAS
         if SHARED_PANORAMAS.is_dir()
         else _synthetic_panoramas(work / "synthetic", 8)
     )
     count = sum(1 for p in panoramas.iterdir() if p.suffix.lower() in (".jpg", ".png", ".hdr"))
+    executors = ["local"] + (["ray"] if importlib.util.find_spec("ray") else [])
     rows = {}
-    for workers in (1, 2):
-        times = []
-        for repeat in range(1 if quick else 2):
-            out = work / f"run-{workers}-{repeat}"
-            times.append(
-                _cli(
-                    "run",
-                    "--pano-dir",
-                    panoramas,
-                    "--out",
-                    out,
-                    "--config",
-                    RECIPE,
-                    "--workers",
-                    workers,
+    for executor in executors:
+        for workers in (1, 2):
+            times = []
+            for repeat in range(1 if quick else 3):
+                out = work / f"run-{executor}-{workers}-{repeat}"
+                times.append(
+                    _cli(
+                        "run",
+                        "--pano-dir",
+                        panoramas,
+                        "--out",
+                        out,
+                        "--config",
+                        RECIPE,
+                        "--executor",
+                        executor,
+                        "--workers",
+                        workers,
+                    )
                 )
-            )
-            shutil.rmtree(out)
-        rows[workers] = min(times)
+                shutil.rmtree(out)
+            rows[f"{executor}-{workers}"] = statistics.median(times)
+    base = rows["local-1"]
     print(f"whole pipeline on {count} panoramas ({panoramas}), recipe {RECIPE.name}:")
-    for workers, seconds in rows.items():
-        print(f"  {workers} worker(s): {seconds:7.1f} s   {count / seconds:6.2f} panoramas/s")
-    print(f"  scaling 2 vs 1 workers: {rows[1] / rows[2]:.2f}x (2 cores, shared machine)")
-    return {"panoramas": count, "seconds": rows, "scaling": rows[1] / rows[2]}
+    print("  executor  workers   seconds  panoramas/s  speed vs local 1 worker")
+    for name, seconds in rows.items():
+        executor, workers = name.split("-")
+        print(
+            f"  {executor:<8}  {workers:>7}  {seconds:8.1f}  {count / seconds:11.2f}"
+            f"  {base / seconds:8.2f}x"
+        )
+    if "ray" not in executors:
+        print("  ray: not installed (pip install 'puffin4m[ray]')")
+    print("  (2 cores, shared machine; Ray's times include starting its cluster)")
+    return {
+        "panoramas": count,
+        "seconds": rows,
+        "panoramas_per_s": {name: count / seconds for name, seconds in rows.items()},
+    }
 
 
 def shard_writing(work: Path) -> dict:
