@@ -5,6 +5,7 @@ import csv
 import dataclasses
 import json
 import math
+import sys
 from collections import Counter
 from pathlib import Path
 
@@ -15,13 +16,13 @@ from test_split import scene
 from puffin4m.benchmarks import build
 from puffin4m.engine import tables
 from puffin4m.engine.config import PipelineConfig, RenderConfig, SplitConfig
+from puffin4m.engine.errors import MissingExtra
 from puffin4m.engine.layout import Layout
 from puffin4m.engine.stage import Inputs
 from puffin4m.geometry.camera import Camera
 from puffin4m.geometry.perspective_fields import perspective_field
 from puffin4m.geometry.terms import load_vocabulary
 from puffin4m.imaging.panorama_io import mask_path_for, write_image
-from puffin4m.outputs import puffin
 from puffin4m.pipeline import run_stage
 from puffin4m.text import formats
 
@@ -189,13 +190,8 @@ def test_gen_names_sort_alike_and_carry_the_camera(out, tmp_path):
 
 
 def test_gen_without_torch_stops_before_writing_and_names_the_extra(out, tmp_path, monkeypatch):
-    real_find_spec = puffin.importlib.util.find_spec
-    monkeypatch.setattr(
-        puffin.importlib.util,
-        "find_spec",
-        lambda name, *a: None if name == "torch" else real_find_spec(name, *a),
-    )
-    with pytest.raises(puffin.MissingTorch, match=r"pip install 'puffin4m\[puffin\]'"):
+    monkeypatch.setitem(sys.modules, "torch", None)  # `import torch` raises ImportError
+    with pytest.raises(MissingExtra, match=r"pip install 'puffin4m\[puffin\]'"):
         build.build(out, tmp_path / "gen", "gen", 10, CONFIG)
     assert not (tmp_path / "gen").exists()
 

@@ -166,6 +166,7 @@ def test_every_optional_module_has_its_extra_and_no_pins():
             ["caption", "--out", "{out}", "--endpoint", "http://127.0.0.1:9/v1", "--model", "m"],
         ),
         ("plots", ["report", "--out", "{out}", "--html", "{tmp}/report.html"]),
+        ("puffin", ["export", "--layout", "puffin", "--out", "{out}", "--dest", "{tmp}/puffin"]),
     ],
 )
 def test_a_command_needing_a_missing_extra_names_it_in_one_line(

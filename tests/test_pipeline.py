@@ -372,8 +372,8 @@ def test_export_without_torch_stops_in_one_line_naming_the_extra(tmp_path, refer
     )
     assert result.returncode != 0
     assert result.stderr.strip().splitlines() == [
-        "Error: export --layout puffin needs torch for Puffin's .pt camera maps: "
-        "pip install 'puffin4m[puffin]'"
+        "Error: export --layout puffin (Puffin's .pt camera maps) needs torch, which is not "
+        "installed: pip install 'puffin4m[puffin]'"
     ]
     assert not (tmp_path / "puffin").exists()
 

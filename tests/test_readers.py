@@ -43,6 +43,8 @@ heldout_fraction = 0.0
 [shards]
 max_samples = 5
 with_camera_maps = true
+[aesthetic]
+offline = true
 """
 TASKS = ("single", "cross_view", "photography")
 IMAGES = {"single": ("jpg",), "cross_view": ("jpg", "init.jpg"), "photography": ("jpg", "best.jpg")}

@@ -11,19 +11,19 @@ is what their `torch.load` reads. Writing them needs torch, the `puffin` extra
 
 from __future__ import annotations
 
-import importlib.util
 import io
 import json
 import os
 import shutil
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 
 from puffin4m.engine.atomic import write_bytes
 from puffin4m.engine.config import ShardsConfig
-from puffin4m.engine.errors import UserError
 from puffin4m.engine.executor import Executor
+from puffin4m.engine.extras import require
 from puffin4m.geometry.camera import row_lens
 from puffin4m.geometry.perspective_fields import perspective_field
 from puffin4m.outputs import samples
@@ -31,23 +31,17 @@ from puffin4m.outputs.dataset import Dataset
 from puffin4m.text import formats
 
 LAYOUT_FOLDERS = ("local_folder", "cap_folder", "cap_folder_cot", "cam_folder")
-TORCH_EXTRA = "pip install 'puffin4m[puffin]'"
 
 
-class MissingTorch(UserError):
-    """torch, needed for the .pt files Puffin's code reads, is not installed."""
-
-
-def require_torch(what: str) -> None:
-    """Stop before anything is written when torch is missing, naming the extra."""
-    if importlib.util.find_spec("torch") is None:
-        raise MissingTorch(f"{what} needs torch for Puffin's .pt camera maps: {TORCH_EXTRA}")
+def require_torch(what: str) -> ModuleType:
+    """torch, for the .pt files Puffin's code reads: called before anything is written, so a
+    missing [puffin] extra stops `what` with one line naming it."""
+    return require("torch", f"{what} (Puffin's .pt camera maps)")
 
 
 def tensor_file(field: np.ndarray) -> bytes:
     """A camera map as the bytes of a torch .pt file: a float32 tensor of the same shape."""
-    import torch
-
+    torch = require_torch("a .pt camera map")
     buffer = io.BytesIO()
     torch.save(torch.from_numpy(np.ascontiguousarray(field, np.float32)), buffer)
     return buffer.getvalue()
