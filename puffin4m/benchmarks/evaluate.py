@@ -329,15 +329,11 @@ def _cell(value: float | None, digits: int) -> str:
     return "n/a" if value is None else f"{value:.{digits}f}"
 
 
-def markdown(report: dict) -> str:
-    """The report as Markdown tables."""
+def parameter_table(report: dict, error_digits: int) -> list[str]:
+    """The AUC method and the per-parameter table (mean, median, AUC at each threshold) of a
+    report, as Markdown lines."""
     thresholds = report["auc"]["thresholds_deg"]
     lines = [
-        f"## {report['benchmark']}: {report['scored']} of {report['images']} images scored, "
-        f"{report['failed']} failed",
-        "",
-        f"Mode: {report['mode']}.",
-        "",
         f"AUC: {report['auc']['method']}.",
         "",
         "| parameter | mean (deg) | median (deg) | "
@@ -347,9 +343,21 @@ def markdown(report: dict) -> str:
     ]
     for name, row in report["parameters"].items():
         aucs = " | ".join(_cell(row["auc"][f"{t:g}"], 4) for t in thresholds)
-        lines.append(
-            f"| {name} | {_cell(row['mean_deg'], 2)} | {_cell(row['median_deg'], 2)} | {aucs} |"
-        )
+        mean, median = (_cell(row[k], error_digits) for k in ("mean_deg", "median_deg"))
+        lines.append(f"| {name} | {mean} | {median} | {aucs} |")
+    return lines
+
+
+def markdown(report: dict) -> str:
+    """The report as Markdown tables."""
+    lines = [
+        f"## {report['benchmark']}: {report['scored']} of {report['images']} images scored, "
+        f"{report['failed']} failed",
+        "",
+        f"Mode: {report['mode']}.",
+        "",
+        *parameter_table(report, 2),
+    ]
     if "fields" in report:
         lines += ["", "| error | mean (deg) | median (deg) |", "|---|---:|---:|"]
         for name in ("up", "latitude", "gravity"):

@@ -25,6 +25,7 @@ from pathlib import Path, PurePosixPath
 import numpy as np
 
 from puffin4m.benchmarks import metrics
+from puffin4m.benchmarks.evaluate import parameter_table
 
 PARAMETERS = ("roll", "pitch", "vfov")
 DEFAULT_CAMERA = (0.0, 0.0, 0.9163)  # what Puffin's scorer puts in for an unparseable answer
@@ -154,7 +155,6 @@ def score(
 
 def markdown(report: dict) -> str:
     """The report as Markdown: the mode first, then what was left out, then the table."""
-    thresholds = report["auc"]["thresholds_deg"]
     lines = [
         f"## {report['benchmark']}: {report['scored']} rows scored of {report['images']} images",
         "",
@@ -164,14 +164,6 @@ def markdown(report: dict) -> str:
         f"by the default camera; {len(report['left_out'])} images without a record left "
         f"out; {len(report['unmatched_predictions'])} records naming no image.",
         "",
-        f"AUC: {report['auc']['method']}.",
-        "",
-        "| parameter | mean (deg) | median (deg) | "
-        + " | ".join(f"AUC@{t:g}" for t in thresholds)
-        + " |",
-        "|---|---:|---:|" + "---:|" * len(thresholds),
+        *parameter_table(report, 4),
     ]
-    for name, row in report["parameters"].items():
-        aucs = " | ".join(f"{row['auc'][f'{t:g}']:.4f}" for t in thresholds)
-        lines.append(f"| {name} | {row['mean_deg']:.4f} | {row['median_deg']:.4f} | {aucs} |")
     return "\n".join(lines) + "\n"
