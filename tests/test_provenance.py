@@ -217,7 +217,7 @@ def test_the_card_names_tool_config_seed_templates_sources_and_licences(plain_ru
     assert stats["licenses"] == {synth.DEMO_LICENSE: 3}
     card = (out / "shards" / "README.md").read_text()
     assert f"puffin4m {puffin4m.__version__}" in card and f"`{block['config']['hash']}`" in card
-    assert "seed 7" in card and "None" not in card
+    assert "seed 7" in card and "| None |" not in card  # no source or licence unknown
     assert f"| {synth.DEMO_SOURCE} | 3 |" in card and f"| {synth.DEMO_LICENSE} | 3 |" in card
     assert f"| chat_generation | {load_prompt('chat_generation').hash} |" in card
     assert "none: no model answered" in card
