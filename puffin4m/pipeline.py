@@ -4,6 +4,9 @@
 same command again after a crash (or after more panoramas arrive) does only what is missing.
 With `--shard I/N` only the per-panorama stages run, on their slice of chunks; the
 dataset-level merges and the shards follow in a run without --shard.
+
+Whatever writes OUT holds its lock (`engine.lease.OutputLock`): a run alone, `--shard` jobs
+together (they claim their chunks), so a second writer is refused with the holder's name.
 """
 
 from __future__ import annotations
@@ -12,10 +15,11 @@ import os
 
 from puffin4m.engine.config import PipelineConfig
 from puffin4m.engine.layout import Layout
+from puffin4m.engine.lease import OutputLock
 from puffin4m.engine.stage import Context, format_status, run_stages, stage_status
 from puffin4m.stages import STAGES
 
-__all__ = ["Context", "context", "format_status", "run", "run_stage", "status"]
+__all__ = ["Context", "context", "format_status", "run", "run_one", "run_stage", "status"]
 
 
 def context(out: str | os.PathLike, config: PipelineConfig | None = None, **fields) -> Context:
@@ -23,9 +27,20 @@ def context(out: str | os.PathLike, config: PipelineConfig | None = None, **fiel
     return Context(Layout(out), config or PipelineConfig(), **fields)
 
 
+def _writing(ctx: Context) -> OutputLock:
+    return OutputLock(ctx.out, shared=ctx.shard is not None)
+
+
 def run(ctx: Context) -> dict[str, dict]:
     """Every enabled stage in order; their summaries by stage name."""
-    return run_stages(STAGES, ctx)
+    with _writing(ctx):
+        return run_stages(STAGES, ctx)
+
+
+def run_one(name: str, ctx: Context) -> dict:
+    """One stage by name, holding OUT's lock."""
+    with _writing(ctx):
+        return STAGES[name].run(ctx)
 
 
 def status(ctx: Context) -> dict[str, dict]:
@@ -35,4 +50,4 @@ def status(ctx: Context) -> dict[str, dict]:
 
 def run_stage(name: str, out: str | os.PathLike, config: PipelineConfig | None = None, **fields):
     """One stage by name, e.g. run_stage("render", out, config, shard=(0, 4))."""
-    return STAGES[name].run(context(out, config, **fields))
+    return run_one(name, context(out, config, **fields))

@@ -31,7 +31,6 @@ from puffin4m.geometry.perspective_fields import camera_map
 from puffin4m.imaging.panorama_io import PanoramaError, read_panorama, write_image
 from puffin4m.imaging.renderer import render_views
 from puffin4m.outputs import WRITERS
-from puffin4m.stages import STAGES
 from puffin4m.stages import render as render_stage
 from puffin4m.stages import shards as shards_stage
 
@@ -46,7 +45,7 @@ dataset_options = apply(config_option(), executor_options)
 def _ingest_if_asked(ctx: pipeline.Context) -> None:
     """Ingest --pano-dir into OUT first, or insist that an ingest table is already there."""
     if ctx.inputs.pano_dir is not None:
-        echo_json(STAGES["ingest"].run(ctx))
+        echo_json(pipeline.run_one("ingest", ctx))
     elif not ctx.layout.panoramas_table.exists():
         raise MissingInput(
             f"no {ctx.layout.panoramas_table}: give --pano-dir (or run `puffin4m ingest` "
@@ -71,7 +70,7 @@ def ingest(pano_dir, out, config, executor, source, license_, meta):
         raise BadArguments("ingest needs the folder of panoramas: --pano-dir DIR")
     inputs = Inputs(pano_dir, source, license_, meta)
     ctx = pipeline.context(out, config, executor=executor, inputs=inputs)
-    echo_json(STAGES["ingest"].run(ctx))
+    echo_json(pipeline.run_one("ingest", ctx))
 
 
 @main.command()
@@ -124,7 +123,7 @@ def status(out, config):
 @dataset_options
 def split_command(out, config, executor):
     """Hold out panoramas for the benchmarks (seeded hash of the id; near duplicates together)."""
-    echo_json(STAGES["split"].run(pipeline.context(out, config, executor=executor)))
+    echo_json(pipeline.run_one("split", pipeline.context(out, config, executor=executor)))
 
 
 def _alignment_json(path: Path, row: dict) -> dict:
@@ -188,7 +187,7 @@ def align(pano, pano_dir, out, config, executor, shard, write_aligned):
     config = with_section(config, "align", write_aligned=write_aligned)
     ctx = pipeline.context(out, config, executor=executor, shard=shard, inputs=Inputs(pano_dir))
     _ingest_if_asked(ctx)
-    echo_json(STAGES["align"].run(ctx))
+    echo_json(pipeline.run_one("align", ctx))
 
 
 @main.command()
@@ -226,7 +225,7 @@ def render(
             inputs=Inputs(pano_dir),
         )
         _ingest_if_asked(ctx)
-        echo_json(STAGES["render"].run(ctx))
+        echo_json(pipeline.run_one("render", ctx))
         return
     if pano_dir is not None:
         raise BadArguments("give --pano-dir (a dataset) or --pano (one view), not both")
@@ -283,7 +282,7 @@ def perspective_field(
         out = resolve_out(out, views, required=True, exists=True)
         config = with_section(config, "perspective_field", dtype=dtype)
         ctx = pipeline.context(out, config, executor=executor, shard=shard)
-        echo_json(STAGES["perspective_field"].run(ctx))
+        echo_json(pipeline.run_one("perspective_field", ctx))
         return
     if None in (roll, pitch, vfov) or (out is None and png is None):
         raise BadArguments("give --roll, --pitch, --vfov and --out/--png, or --out OUT")
@@ -317,7 +316,7 @@ def caption(out, answers, passes, concurrency, retry_failed, config):
     chosen = tuple(p.strip() for p in passes.split(",")) if passes else None
     config = with_section(config, "caption", passes=chosen, concurrency=concurrency)
     ctx = pipeline.context(out, config, retry_failed=retry_failed, answers=answers)
-    echo_json(STAGES["caption"].run(ctx))
+    echo_json(pipeline.run_one("caption", ctx))
 
 
 @main.command()
@@ -354,7 +353,7 @@ def aesthetic(out, answers, offline, retry_failed, config, executor):
         retry_failed=retry_failed,
         answers=answers if answers.given else None,
     )
-    echo_json(STAGES["aesthetic"].run(ctx))
+    echo_json(pipeline.run_one("aesthetic", ctx))
 
 
 @main.command("shards")
@@ -368,7 +367,7 @@ def aesthetic(out, answers, offline, retry_failed, config, executor):
 def shards_command(out, config, executor, with_camera_maps):
     """Join rendered views (and captions) into WebDataset shards under OUT/shards."""
     config = with_section(config, "shards", with_camera_maps=with_camera_maps)
-    echo_json(STAGES["shards"].run(pipeline.context(out, config, executor=executor)))
+    echo_json(pipeline.run_one("shards", pipeline.context(out, config, executor=executor)))
 
 
 @main.command()

@@ -2,10 +2,14 @@
 
 Written under a temporary name beside the target, then renamed (os.replace is atomic on one
 file system), so a killed run never leaves a half-written file that a resumed run takes as done.
+A temporary's name carries its writer's owner token (host, pid, start time): a run cleans up
+only the temporaries of writers that are dead, never those of a live one beside it. A write that
+fails because the disk is full raises DiskFull naming the path.
 """
 
 from __future__ import annotations
 
+import errno
 import os
 import secrets
 import shutil
@@ -13,14 +17,63 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+from puffin4m.engine.errors import UserError
+from puffin4m.engine.lease import owner_alive, owner_token
+
+_FULL = (errno.ENOSPC, errno.EDQUOT)
+_LOW_SPACE_BYTES = 1 << 20  # a failed write with less free space than this: the disk is full
+
+
+class DiskFull(UserError, OSError):
+    """A write failed for lack of space; str() names the file."""
+
 
 def _temporary_name(path: Path) -> Path:
-    return path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    return path.with_name(f".{path.name}.{owner_token()}.{secrets.token_hex(4)}.tmp")
 
 
 def is_temporary(path: Path) -> bool:
-    """Whether a path is a leftover of an interrupted atomic write."""
+    """Whether a path is a leftover of an atomic write (finished or not)."""
     return path.name.startswith(".") and path.name.endswith(".tmp")
+
+
+def temporary_owner(path: Path) -> str:
+    """The owner token in a temporary's name ('' for names without one)."""
+    parts = path.name.split(".")
+    return parts[-3] if len(parts) >= 5 else ""
+
+
+def _disk_full(error: BaseException, path: Path) -> bool:
+    """Whether a failed write failed for lack of space: by its errno, or (libraries that
+    drop it, e.g. Arrow's writers) by the space left where it wrote."""
+    if not isinstance(error, OSError):
+        return False
+    if error.errno in _FULL:
+        return True
+    try:
+        stats = os.statvfs(path.parent)
+    except OSError:
+        return False
+    return stats.f_bavail * stats.f_frsize < _LOW_SPACE_BYTES
+
+
+def _target(path: Path) -> Path:
+    """The path a write inside temporaries is for: each temporary named as its target."""
+    return Path(
+        *(part[1:].rsplit(".", 3)[0] if is_temporary(Path(part)) else part for part in path.parts)
+    )
+
+
+@contextmanager
+def _space_checked(path: Path) -> Iterator[None]:
+    try:
+        yield
+    except DiskFull:
+        raise
+    except OSError as error:
+        if _disk_full(error, path):
+            raise DiskFull(f"no space left on device writing {_target(path)}") from error
+        raise
 
 
 @contextmanager
@@ -30,8 +83,9 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = _temporary_name(path)
     try:
-        yield tmp
-        os.replace(tmp, path)
+        with _space_checked(path):
+            yield tmp
+            os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
@@ -48,21 +102,26 @@ def atomic_directory(path: str | os.PathLike) -> Iterator[Path]:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = _temporary_name(path)
-    tmp.mkdir()
+    with _space_checked(path):
+        tmp.mkdir()
     try:
-        yield tmp
-        if path.exists():
-            shutil.rmtree(path)
-        os.replace(tmp, path)
+        with _space_checked(path):
+            yield tmp
+            if path.exists():
+                shutil.rmtree(path)
+            os.replace(tmp, path)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
 
 
 def remove_temporaries(folder: str | os.PathLike) -> None:
-    """Delete leftovers of interrupted writes directly inside `folder`."""
+    """Delete the leftovers of interrupted writes directly inside `folder` whose writers are
+    dead (a live writer's temporaries are its work in progress)."""
     folder = Path(folder)
     if folder.is_dir():
         for entry in folder.iterdir():
-            if is_temporary(entry):
-                shutil.rmtree(entry) if entry.is_dir() else entry.unlink(missing_ok=True)
+            if is_temporary(entry) and not owner_alive(temporary_owner(entry), folder):
+                shutil.rmtree(entry, ignore_errors=True) if entry.is_dir() else entry.unlink(
+                    missing_ok=True
+                )

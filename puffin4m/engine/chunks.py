@@ -1,16 +1,22 @@
 """Work units: panoramas grouped into chunks by the leading hex digits of their id.
 
 A chunk is what a worker processes and what appears atomically on disk (a folder written aside,
-then renamed, with a manifest naming its panoramas and inputs). Chunk membership depends only
-on the ids, so adding panoramas only redoes the chunks they fall in; a chunk is done when its
-folder exists with a manifest matching the planned chunk. `--shard I/N` takes the chunks whose
-number is I modulo N, so N independent jobs split the work without talking to each other.
+then renamed, with a manifest naming its panoramas and the fingerprint of everything its output
+depends on). Chunk membership depends only on the ids, so adding panoramas only redoes the
+chunks they fall in; a chunk is done when its folder exists with a manifest matching the
+planned chunk, so a changed input, side input or config section redoes exactly the chunks it
+affects. A chunk whose worker died is done as failed: its manifest records the reason, and
+`retry_failed` does it again. `--shard I/N` takes the chunks whose number is I modulo N, so N
+independent jobs split the work without talking to each other; each claims a chunk before
+working on it, so two jobs given the same chunks never write the same one at once.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
+import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,8 +29,10 @@ from puffin4m.engine.config import PipelineConfig
 from puffin4m.engine.errors import MissingInput
 from puffin4m.engine.executor import Executor
 from puffin4m.engine.layout import Layout
+from puffin4m.engine.lease import owner_alive, owner_token
 
 MANIFEST = "manifest.json"
+CLAIMS = ".claims"
 
 
 @dataclass(frozen=True)
@@ -70,22 +78,59 @@ def select_shard(chunks: list[Chunk], shard: tuple[int, int] | None) -> list[Chu
     return [chunk for chunk in chunks if chunk.number % count == index]
 
 
-def fingerprint_files(paths: list[Path]) -> str:
-    """Digest of input files' bytes: a chunk is redone when what it was made from changes."""
-    digest = hashlib.sha256()
-    for path in paths:
-        digest.update(path.name.encode())
-        digest.update(path.read_bytes())
-    return digest.hexdigest()
+def _plain(value):
+    if dataclasses.is_dataclass(value):
+        return {"type": type(value).__name__, **dataclasses.asdict(value)}
+    if isinstance(value, Path):
+        return hashlib.sha256(value.read_bytes()).hexdigest() if value.is_file() else None
+    return str(value)
+
+
+def fingerprint(*parts) -> str:
+    """Digest of what an output depends on: config sections (dataclasses), code output
+    versions, input rows and the bytes of input files (Paths; None when absent)."""
+    text = json.dumps(parts, sort_keys=True, default=_plain)
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def _manifest(chunk: Chunk) -> dict:
     return {"chunk": chunk.chunk_id, "pano_ids": list(chunk.pano_ids), "inputs": chunk.fingerprint}
 
 
+def _read_manifest(folder: Path, chunk_id: str) -> dict | None:
+    path = folder / chunk_id / MANIFEST
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
 def is_done(folder: Path, chunk: Chunk) -> bool:
-    manifest = folder / chunk.chunk_id / MANIFEST
-    return manifest.is_file() and json.loads(manifest.read_text()) == _manifest(chunk)
+    """Whether the chunk's folder holds this plan's output (or its recorded failure)."""
+    manifest = _read_manifest(folder, chunk.chunk_id)
+    return manifest is not None and {
+        k: v for k, v in manifest.items() if k != "failed"
+    } == _manifest(chunk)
+
+
+def recorded_failure(folder: Path, chunk_id: str) -> str | None:
+    """The failure a chunk folder's manifest records (its worker died), whatever its plan."""
+    manifest = _read_manifest(folder, chunk_id)
+    return manifest.get("failed") if manifest else None
+
+
+def failure(folder: Path, chunk: Chunk) -> str | None:
+    """Why a done chunk has no output (its worker died), None when it has."""
+    manifest = _read_manifest(folder, chunk.chunk_id)
+    return manifest.get("failed") if manifest and is_done(folder, chunk) else None
+
+
+def write_failed(folder: Path, chunk: Chunk, reason: str) -> None:
+    """Record that a chunk's worker died (unless the chunk got done before it did)."""
+    if is_done(folder, chunk) and failure(folder, chunk) is None:
+        return
+    with atomic_directory(folder / chunk.chunk_id) as tmp:
+        (tmp / MANIFEST).write_text(json.dumps({**_manifest(chunk), "failed": reason}, indent=1))
 
 
 def chunk_folders(folder: Path) -> list[Path]:
@@ -110,22 +155,64 @@ def merged_table(
     schema,
     sort_by: list[str],
     extra_rows: Sequence[dict] = (),
+    failed_rows: Callable[[Chunk, str], list[dict]] = lambda chunk, reason: [],
 ):
-    """One table from every planned chunk's `name` table (plus extra rows), sorted: the same
-    for any executor or worker count. Raises when a chunk is not done (a --shard job missing)."""
-    folders = [folder / chunk.chunk_id for chunk in planned]
-    missing = [f.name for f in folders if not (f / MANIFEST).is_file()]
+    """One table from every planned chunk's `name` table (plus extra rows, and failed_rows of
+    each chunk whose worker died), sorted: the same for any executor or worker count. Raises
+    when a chunk is not done (a --shard job missing)."""
+    missing = [c.chunk_id for c in planned if not is_done(folder, c)]
     if missing:
         raise MissingInput(
             f"{folder}: chunks not done yet: {missing[:5]}"
             f"{'...' if len(missing) > 5 else ''} (run the remaining --shard jobs, "
             "or run without --shard)"
         )
+    failures = {c.chunk_id: failure(folder, c) for c in planned}
+    rows = list(extra_rows) + [
+        row for c in planned if failures[c.chunk_id] for row in failed_rows(c, failures[c.chunk_id])
+    ]
     parts = [
-        tables.concat_tables([f / name for f in folders], schema, sort_by),
-        pa.Table.from_pylist(list(extra_rows), schema=schema),
+        tables.concat_tables(
+            [folder / c.chunk_id / name for c in planned if not failures[c.chunk_id]],
+            schema,
+            sort_by,
+        ),
+        pa.Table.from_pylist(rows, schema=schema),
     ]
     return pa.concat_tables(parts).sort_by([(column, "ascending") for column in sort_by])
+
+
+def _claim(folder: Path, chunk: Chunk) -> bool:
+    """Take the chunk for this process unless a live one holds it (another --shard job)."""
+    claims = folder / CLAIMS
+    claims.mkdir(parents=True, exist_ok=True)
+    path = claims / chunk.chunk_id
+    for _ in range(2):
+        try:
+            descriptor = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            try:
+                holder = path.read_text()
+            except FileNotFoundError:
+                continue
+            if holder == owner_token() or not owner_alive(holder, folder):
+                path.unlink(missing_ok=True)
+                continue
+            return False
+        with os.fdopen(descriptor, "w") as handle:
+            handle.write(owner_token())
+        return True
+    return False
+
+
+def _release(folder: Path, chunks: list[Chunk]) -> None:
+    for chunk in chunks:
+        path = folder / CLAIMS / chunk.chunk_id
+        try:
+            if path.read_text() == owner_token():
+                path.unlink()
+        except FileNotFoundError:
+            pass
 
 
 def run_chunks(
@@ -135,14 +222,32 @@ def run_chunks(
     executor: Executor,
     desc: str,
     redo: Callable[[Path], bool] = lambda p: False,
+    retry_failed: bool = False,
 ) -> int:
-    """Run `work` on every chunk not done yet (or whose folder `redo` asks to redo);
-    returns how many ran."""
+    """Run `work` on every chunk not done yet (or whose folder `redo` asks to redo, or whose
+    worker died, with retry_failed) that no other live job has claimed; a chunk whose worker
+    dies is recorded as failed with the reason. Returns how many ran."""
+    folder.mkdir(parents=True, exist_ok=True)
     remove_temporaries(folder)
-    todo = [c for c in chunks if not is_done(folder, c) or redo(folder / c.chunk_id)]
-    for _ in executor.map(work, todo, desc=desc):
-        pass
-    return len(todo)
+    todo = [
+        c
+        for c in chunks
+        if not is_done(folder, c)
+        or redo(folder / c.chunk_id)
+        or (retry_failed and failure(folder, c))
+    ]
+    claimed = [c for c in todo if _claim(folder, c)]
+    try:
+        for _ in executor.map(
+            work,
+            claimed,
+            desc=desc,
+            on_failure=lambda chunk, reason: write_failed(folder, chunk, reason),
+        ):
+            pass
+    finally:
+        _release(folder, claimed)
+    return len(claimed)
 
 
 def panorama_chunks(layout: Layout, config: PipelineConfig) -> list[Chunk]:

@@ -1,13 +1,15 @@
 """Pipeline configuration: one TOML file (see `pipelines/`) read into frozen dataclasses.
 
-Unknown keys are errors, so a typo never silently falls back to a default.
+Every key of every section is checked when the file is read, before any stage runs: unknown
+keys (a typo never silently falls back to a default), types and ranges (`RULES`), each error
+naming `section.key`, what was expected and what was given.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 
 from puffin4m.engine.errors import ConfigError
@@ -150,7 +152,10 @@ class RenderConfig:
         if not (self.vfov_deg[0] > 0.0 and self.vfov_deg[1] < 180.0):
             raise ValueError(f"render.vfov_deg must lie in (0, 180), got {self.vfov_deg}")
         if self.min_views < 1 or self.max_views < self.min_views:
-            raise ValueError("render needs 1 <= min_views <= max_views")
+            raise ValueError(
+                f"render.max_views: expected an integer >= render.min_views "
+                f"({self.min_views}), got {self.max_views}"
+            )
         if min(self.cross_view_targets, self.photography_groups, self.photography_neighbours) < 0:
             raise ValueError("render: cross-view and photography counts must be >= 0")
         if self.width < 1 or self.height < 1:
@@ -285,7 +290,10 @@ class CaptionConfig:
         if self.concurrency < 1 or self.max_attempts < 1:
             raise ValueError("caption.concurrency and caption.max_attempts must be >= 1")
         if self.timeout_s <= 0 or self.backoff_s < 0 or self.max_backoff_s < self.backoff_s:
-            raise ValueError("caption needs timeout_s > 0 and 0 <= backoff_s <= max_backoff_s")
+            raise ValueError(
+                f"caption.max_backoff_s: expected a number >= caption.backoff_s "
+                f"({self.backoff_s:g}), got {self.max_backoff_s:g}"
+            )
 
     def params(self, pass_name: str) -> dict:
         """Sampling parameters of a pass's requests."""
@@ -352,6 +360,154 @@ class PipelineConfig:
     aesthetic: AestheticConfig = field(default_factory=AestheticConfig)
 
 
+@dataclass(frozen=True)
+class Rule:
+    """What one config key accepts: a kind (int, number, pair of numbers, bool, text, choice)
+    and, for numbers, a range; `check` returns the value as the dataclass stores it or raises
+    ConfigError naming section.key, what was expected and what was given."""
+
+    kind: str
+    low: float | None = None
+    high: float | None = None
+    open_low: bool = False
+    open_high: bool = False
+    choices: tuple[str, ...] = ()
+
+    def expected(self) -> str:
+        if self.kind == "choice":
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        if self.kind == "names":
+            return "a list of " + ", ".join(repr(c) for c in self.choices)
+        noun = {
+            "int": "an integer",
+            "number": "a number",
+            "pair": "[low, high] with low <= high",
+            "bool": "true or false",
+            "text": "a string",
+        }[self.kind]
+        bounds = []
+        if self.low is not None:
+            bounds.append(f"{'>' if self.open_low else '>='} {self.low:g}")
+        if self.high is not None:
+            bounds.append(f"{'<' if self.open_high else '<='} {self.high:g}")
+        where = " and ".join(bounds)
+        if not where:
+            return noun
+        return f"{noun} {where}" if self.kind != "pair" else f"{noun}, each {where}"
+
+    def _in_range(self, value: float) -> bool:
+        return (
+            self.low is None or (value > self.low if self.open_low else value >= self.low)
+        ) and (self.high is None or (value < self.high if self.open_high else value <= self.high))
+
+    def check(self, value, where: str):
+        def fail():
+            raise ConfigError(f"{where}: expected {self.expected()}, got {value!r}")
+
+        number = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool)
+        if self.kind == "bool":
+            return value if isinstance(value, bool) else fail()
+        if self.kind == "text":
+            return value if isinstance(value, str) else fail()
+        if self.kind == "choice":
+            return value if isinstance(value, str) and value in self.choices else fail()
+        if self.kind == "names":
+            if not (isinstance(value, list) and value and all(v in self.choices for v in value)):
+                fail()
+            return tuple(value)
+        if self.kind == "int":
+            if not (
+                isinstance(value, int) and not isinstance(value, bool) and self._in_range(value)
+            ):
+                fail()
+            return value
+        if self.kind == "number":
+            if not (number(value) and math.isfinite(value) and self._in_range(value)):
+                fail()
+            return float(value)
+        if not (
+            isinstance(value, list)
+            and len(value) == 2
+            and all(map(number, value))
+            and all(math.isfinite(v) and self._in_range(v) for v in value)
+            and value[0] <= value[1]
+        ):
+            fail()
+        return (float(value[0]), float(value[1]))
+
+
+def _int(low=None, high=None) -> Rule:
+    return Rule("int", low, high)
+
+
+def _number(low=None, high=None, open_low=False, open_high=False) -> Rule:
+    return Rule("number", low, high, open_low, open_high)
+
+
+def _pair(low=None, high=None, open_low=False, open_high=False) -> Rule:
+    return Rule("pair", low, high, open_low, open_high)
+
+
+_FRACTION = _number(0, 1)
+_POSITIVE = _int(1)
+_COUNT = _int(0)
+_DTYPE = Rule("choice", choices=("float16", "float32"))
+
+RULES: dict[str, dict[str, Rule]] = {
+    "pipeline": {"chunk_digits": _int(1, 16)},
+    "perspective_field": {"store": Rule("bool"), "dtype": _DTYPE},
+    "shards": {
+        "max_samples": _POSITIVE,
+        "max_bytes": _POSITIVE,
+        "with_camera_maps": Rule("bool"),
+        "map_dtype": _DTYPE,
+    },
+    "ingest": {"min_height": _POSITIVE, "max_pixels": _POSITIVE, "aspect_slack": _COUNT},
+    "tonemap": {"key": _number(0, open_low=True), "white": _number(0, open_low=True)},
+    "render": {
+        "width": _POSITIVE,
+        "height": _POSITIVE,
+        "roll_deg": _pair(-180, 180),
+        "pitch_deg": _pair(-90, 90),
+        "vfov_deg": _pair(0, 180, open_low=True, open_high=True),
+        "yaw_deg": _pair(-360, 720),
+        "views_per_4k": _number(0, open_low=True),
+        "min_views": _POSITIVE,
+        "max_views": _POSITIVE,
+        "jpeg_quality": _int(1, 100),
+        "max_invalid_fraction": _FRACTION,
+        "vocabulary": Rule("text"),
+        "cross_view_targets": _COUNT,
+        "photography_groups": _COUNT,
+        "photography_neighbours": _COUNT,
+        "photography_pitch_deg": _pair(-90, 90),
+        "photography_offset_deg": _number(0, 90),
+    },
+    "split": {"heldout_fraction": _FRACTION, "near_duplicate_bits": _int(0, 64)},
+    "caption": {
+        "passes": Rule("names", choices=("caption", "distill", "reasoning")),
+        "concurrency": _POSITIVE,
+        "temperature": _number(0),
+        "max_tokens_caption": _POSITIVE,
+        "max_tokens_distill": _POSITIVE,
+        "max_tokens_reasoning": _POSITIVE,
+        "max_attempts": _POSITIVE,
+        "timeout_s": _number(0, open_low=True),
+        "backoff_s": _number(0),
+        "max_backoff_s": _number(0),
+    },
+    "align": {
+        "analysis_width": _int(256),
+        "min_lines": _int(3),
+        "min_confidence": _FRACTION,
+        "policy": Rule("choice", choices=("keep", "skip")),
+        "write_aligned": Rule("bool"),
+    },
+    "aesthetic": {"temperature": _number(0), "max_tokens": _POSITIVE, "min_criteria": _int(1, 4)},
+}
+TOP_LEVEL = {"seed": _int(0), "name": Rule("text"), "description": Rule("text")}
+
+
 _SECTIONS = {
     "pipeline": ("pipeline", RunConfig),
     "perspective_field": ("perspective_field", MapsConfig),
@@ -366,40 +522,57 @@ _SECTIONS = {
 }
 
 
-def _section(cls, values: dict, where: str):
-    known = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(values) - set(known))
-    if unknown:
-        raise ConfigError(f"{where}: unknown keys {unknown}; known: {sorted(known)}")
+def _checked(values: dict, rules: dict[str, Rule], section: str | None) -> dict:
+    """values with every key known and checked by its rule."""
+    prefix = f"{section}." if section else ""
+    for key in values:
+        if key not in rules:
+            where = f"[{section}]" if section else "the top level"
+            raise ConfigError(f"{prefix}{key}: unknown key in {where}; known: {sorted(rules)}")
+    return {key: rules[key].check(value, prefix + key) for key, value in values.items()}
+
+
+def _section(name: str, cls, values) -> object:
+    if not isinstance(values, dict):
+        raise ConfigError(f"{name}: expected a [{name}] table, got {values!r}")
     try:
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
-    except (ValueError, TypeError) as error:
-        raise ConfigError(f"{where}: {error}") from error
+        return cls(**_checked(values, RULES[name], name))
+    except ConfigError:
+        raise
+    except ValueError as error:  # a rule across keys (low <= high, min <= max)
+        raise ConfigError(str(error)) from None
+
+
+def _check_vocabulary(render: RenderConfig) -> None:
+    """The vocabulary names a built-in one (puffin4m/data/terms/) or an existing TOML file."""
+    name = render.vocabulary
+    found = (
+        Path(name).is_file()
+        if name.endswith(".toml")
+        else resources.files("puffin4m").joinpath(f"data/terms/{name}.toml").is_file()
+    )
+    if not found:
+        raise ConfigError(
+            f"render.vocabulary: expected 'paper', 'content' or a vocabulary TOML file, "
+            f"got {render.vocabulary!r}"
+        ) from None
 
 
 def load_config(path: str | Path | None = None) -> PipelineConfig:
-    """Read a pipeline TOML file; None gives the built-in defaults. Raises ConfigError naming
-    the file (and the section) when it does not load or a value does not validate."""
+    """Read and check a pipeline TOML file; None gives the built-in defaults. Raises
+    ConfigError ("<file>: section.key: expected ..., got ...") before any stage runs."""
     if path is None:
         return PipelineConfig()
     try:
-        return _load(Path(path))
-    except ConfigError:
-        raise
+        data = tomllib.loads(Path(path).read_text())
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as error:
-        raise ConfigError(f"{path}: cannot read the config: {error}") from error
-    except (ValueError, TypeError) as error:
-        raise ConfigError(f"{path}: {error}") from error
-
-
-def _load(path: Path) -> PipelineConfig:
-    data = tomllib.loads(path.read_text())
-    top = {k: v for k, v in data.items() if k not in _SECTIONS}
-    unknown = sorted(set(top) - {"seed", "name", "description"})
-    if unknown:
-        raise ConfigError(f"{path}: unknown top-level keys {unknown}")
-    sections = {
-        attr: _section(cls, data.get(name, {}), f"{path} [{name}]")
-        for name, (attr, cls) in _SECTIONS.items()
-    }
-    return PipelineConfig(seed=int(top.get("seed", 0)), **sections)
+        raise ConfigError(f"{path}: cannot read the config: {error}") from None
+    try:
+        top = _checked({k: v for k, v in data.items() if k not in _SECTIONS}, TOP_LEVEL, None)
+        sections = {
+            attr: _section(name, cls, data.get(name, {})) for name, (attr, cls) in _SECTIONS.items()
+        }
+        _check_vocabulary(sections["render"])
+    except ConfigError as error:
+        raise ConfigError(f"{path}: {error}") from None
+    return PipelineConfig(seed=top.get("seed", 0), **sections)

@@ -3,14 +3,15 @@ or a Ray cluster; the same results whichever runs them.
 
 Results come back as data (functions return their own failures), so a bad panorama never
 stops a run; completion order never matters, since stages write per-chunk outputs and sort
-when merging.
+when merging. A worker that dies (killed by a signal, out of memory) costs only the item it
+held: the caller's `on_failure(item, reason)` gives that item's result, and a fresh worker
+takes the next one.
 """
 
 from __future__ import annotations
 
 import multiprocessing
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
@@ -18,8 +19,17 @@ from typing import Any
 from tqdm import tqdm
 
 from puffin4m.engine.extras import require
+from puffin4m.engine.pool import WorkerFailure, pool_map
 
 KINDS = ("local", "ray")
+
+
+class WorkerError(RuntimeError):
+    """A worker died on an item whose caller has no way to record it."""
+
+
+def _no_record(item: Any, reason: str) -> Any:
+    raise WorkerError(reason)
 
 
 def _init_worker() -> None:
@@ -55,28 +65,27 @@ class Executor:
         items: Iterable[Any],
         desc: str = "",
         unit: str = "chunk",
+        on_failure: Callable[[Any, str], Any] = _no_record,
     ) -> Iterator[Any]:
-        """Yield function(item) for every item, in completion order, with a progress bar."""
+        """Yield function(item) for every item, in completion order, with a progress bar; for
+        an item whose worker died, on_failure(item, reason) (by default WorkerError)."""
         items = list(items)
         if not items:
             return
         ray = _ray_session(self.workers, self.ray_address) if self.kind == "ray" else None
         with tqdm(total=len(items), desc=desc, unit=unit, dynamic_ncols=True, leave=False) as bar:
-            for result in (
-                _ray_results(ray, function, items) if ray else self._local(function, items)
-            ):
-                yield result
+            results = _ray_results(ray, function, items) if ray else self._local(function, items)
+            for item, result in results:
+                yield (
+                    on_failure(item, result.reason) if isinstance(result, WorkerFailure) else result
+                )
                 bar.update()
 
-    def _local(self, function, items) -> Iterator[Any]:
-        if self.workers == 1 or len(items) == 1:
-            yield from map(function, items)
+    def _local(self, function, items) -> Iterator[tuple[Any, Any]]:
+        if self.workers == 1:
+            yield from ((item, function(item)) for item in items)
         else:
-            with ProcessPoolExecutor(
-                self.workers, mp_context=_context(), initializer=_init_worker
-            ) as pool:
-                for future in as_completed([pool.submit(function, item) for item in items]):
-                    yield future.result()
+            yield from pool_map(function, items, self.workers, _context(), _init_worker)
 
 
 def _context() -> multiprocessing.context.BaseContext:
@@ -101,12 +110,16 @@ def _ray_session(workers: int, address: str | None) -> ModuleType:
     return ray
 
 
-def _ray_results(ray: ModuleType, function, items) -> Iterator[Any]:
-    task = ray.remote(num_cpus=1)(_call_in_worker)
-    pending = [task.remote(function, item) for item in items]
+def _ray_results(ray: ModuleType, function, items) -> Iterator[tuple[Any, Any]]:
+    task = ray.remote(num_cpus=1, max_retries=0)(_call_in_worker)
+    pending = {task.remote(function, item): item for item in items}
     while pending:
-        done, pending = ray.wait(pending, num_returns=1)
-        yield ray.get(done[0])
+        (done,), _ = ray.wait(list(pending), num_returns=1)
+        item = pending.pop(done)
+        try:
+            yield item, ray.get(done)
+        except (ray.exceptions.WorkerCrashedError, ray.exceptions.OutOfMemoryError) as error:
+            yield item, WorkerFailure(f"worker died ({type(error).__name__})")
 
 
 def map_unordered(

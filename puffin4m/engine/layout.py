@@ -52,12 +52,33 @@ GUIDANCE_COLUMNS = (
 )
 
 
+def file_signature(path: Path) -> tuple[int, int, int, int]:
+    """(size, mtime_ns, inode, ctime_ns): the cheap check; any change means the bytes may have
+    changed, and the file is hashed again."""
+    stat = path.stat()
+    return stat.st_size, stat.st_mtime_ns, stat.st_ino, stat.st_ctime_ns
+
+
 @dataclass(frozen=True)
 class PanoramaFile:
-    """A panorama to work on: its id and where it is."""
+    """A panorama to work on: its id, where it is, the file's signature when ingested (a stage
+    checks it before decoding) and the digest of its content and side inputs (the file's and
+    its mask's SHA-256), which keys every result made from it."""
 
     pano_id: str
     path: str
+    signature: tuple = ()
+    content: str = ""
+
+    def changed(self) -> str | None:
+        """Why the file is no longer what ingest saw, None when it is."""
+        try:
+            now = file_signature(Path(self.path))
+        except OSError as error:
+            return f"changed since ingest ({error.strerror}); run ingest again"
+        if self.signature and now != tuple(self.signature):
+            return "changed since ingest; run ingest again"
+        return None
 
 
 def policy_rotation(row: dict, policy: str) -> np.ndarray | None:
@@ -146,8 +167,16 @@ class Layout:
     def panoramas(self) -> list[PanoramaFile]:
         """The panoramas ingest accepted, in id order."""
         table = self.ingest_table().filter(pc.field("status") == "ok")
-        rows = sorted(zip(table["pano_id"].to_pylist(), table["path"].to_pylist()))
-        return [PanoramaFile(pano_id, path) for pano_id, path in rows]
+        files = [
+            PanoramaFile(
+                row["pano_id"],
+                row["path"],
+                (row["bytes"], row["mtime_ns"], row["inode"], row["ctime_ns"]),
+                f"{row['sha256']}:{row['mask_sha256']}",
+            )
+            for row in table.to_pylist()
+        ]
+        return sorted(files, key=lambda item: item.pano_id)
 
     def rejected_panoramas(self) -> list[tuple[PanoramaFile, str]]:
         """The panoramas ingest rejected, with the reason."""

@@ -131,18 +131,25 @@ def table_status(path: Path) -> dict:
 def chunk_status(
     folder: Path, planned: list[chunks.Chunk], status_table: str | None = None
 ) -> dict:
-    """Chunks done and pending; with a per-chunk status table, panoramas by status and the
-    reasons of those not ok."""
-    done = [c for c in planned if (folder / c.chunk_id / chunks.MANIFEST).is_file()]
+    """Chunks done (their manifests match the plan) and pending; with a per-chunk status table,
+    panoramas by status and the reasons of those not ok, a chunk whose worker died counting
+    each of its panoramas as failed with that reason."""
+    done = [c for c in planned if chunks.is_done(folder, c)]
     report: dict[str, Any] = {
         "state": "done" if len(done) == len(planned) else "pending",
         "chunks_done": len(done),
         "chunks_pending": len(planned) - len(done),
     }
-    paths = [folder / c.chunk_id / status_table for c in done] if status_table else []
-    paths = [p for p in paths if p.is_file()]
-    if paths:
-        rows = tables.concat_tables(paths, tables.RENDER_STATUS, ["path"]).to_pylist()
+    if not status_table:
+        return report
+    rows: list[dict] = []
+    for chunk in done:
+        failed = chunks.failure(folder, chunk)
+        if failed:
+            rows += [{"status": "failed", "reason": failed, "path": ""} for _ in chunk.pano_ids]
+        else:
+            rows += tables.read_rows(folder / chunk.chunk_id / status_table)
+    if rows:
         counts = Counter(r["status"] for r in rows)
         report.update(
             ok=counts.pop("ok", 0),

@@ -33,6 +33,15 @@ PANORAMAS = pa.schema(
         _field("duplicates", pa.list_(pa.string()), "other paths with exactly the same bytes"),
         _field("bytes", pa.int64(), "file size", "B"),
         _field("mtime_ns", pa.int64(), "modification time when ingested", "ns"),
+        _field(
+            "inode",
+            pa.int64(),
+            "inode number when ingested (with size, mtime and ctime: the "
+            "cheap check that decides when to hash again)",
+        ),
+        _field("ctime_ns", pa.int64(), "status change time when ingested", "ns"),
+        _field("mask_sha256", pa.string(), "SHA-256 of the <name>.mask.png beside it, if any"),
+        _field("limits", pa.string(), "digest of the [ingest] limits the header was checked with"),
         _field("status", pa.string(), "ok, or failed"),
         _field("reason", pa.string(), "why it failed, naming the file and the problem"),
         _field("format", pa.string(), "file format as OpenImageIO names it"),

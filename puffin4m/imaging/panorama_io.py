@@ -19,10 +19,12 @@ sees numpy arrays:
 
 from __future__ import annotations
 
+import errno
 import functools
 import hashlib
 import math
 import os
+import stat
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -151,14 +153,50 @@ class Panorama:
 
 def find_panoramas(directory: str | os.PathLike) -> list[Path]:
     """All image files under directory (recursive, sorted), leaving out `*.mask.png` masks."""
+    files, _ = find_entries(directory)
+    return files
+
+
+def find_entries(directory: str | os.PathLike) -> tuple[list[Path], list[tuple[Path, str]]]:
+    """(image files, [(entry, why it is not one)]) under directory, recursive and sorted: every
+    entry named like an image that is not a regular file (a dangling or looping symbolic link,
+    a FIFO, socket or device, a directory) is listed with its reason, never skipped silently."""
     root = Path(directory)
     if not root.is_dir():
         raise NotADirectoryError(f"{root}: not a directory")
-    return sorted(
-        p
-        for p in root.rglob("*")
-        if p.suffix.lower() in _IMAGE_EXTENSIONS and not _is_mask(p) and p.is_file()
-    )
+    files, others = [], []
+    for path in sorted(root.rglob("*")):
+        if path.suffix.lower() not in _IMAGE_EXTENSIONS or _is_mask(path):
+            continue
+        problem = _entry_problem(path)
+        if problem is None:
+            files.append(path)
+        else:
+            others.append((path, problem))
+    return files, others
+
+
+def _entry_problem(path: Path) -> str | None:
+    """Why a directory entry is not a regular file, None when it is one."""
+    try:
+        mode = path.stat().st_mode
+    except OSError as error:
+        if error.errno == errno.ELOOP:
+            return "symbolic link loop"
+        if path.is_symlink():
+            return f"dangling symbolic link to {os.readlink(path)}"
+        return f"cannot read ({error.strerror})"
+    if stat.S_ISREG(mode):
+        return None
+    if stat.S_ISDIR(mode):
+        return "a directory, not an image file"
+    kind = {
+        stat.S_IFIFO: "a FIFO",
+        stat.S_IFSOCK: "a socket",
+        stat.S_IFCHR: "a device",
+        stat.S_IFBLK: "a device",
+    }.get(stat.S_IFMT(mode), "a special file")
+    return f"not a regular file ({kind})"
 
 
 def mask_path_for(path: str | os.PathLike) -> Path:
@@ -190,14 +228,25 @@ def read_panorama(
     Integer data is converted to uint8 by OIIO while decoding (16-bit: round(x / 257), checked
     exactly by the tests) and float data is read at its stored precision (half stays half), so
     the full-size buffers are the decoded pixels and the uint8 result, which for 8-bit RGB is
-    the same array; tone mapping works in row blocks.
+    the same array; tone mapping works in row blocks. Running out of memory is this panorama's
+    failure (PanoramaError "out of memory decoding WxH"), not the run's.
     """
     path = Path(path)
     with _open(path) as inp:
         info = _checked_info(path, inp, limits)
-        valid = _read_mask(path, info)  # before the big decode: a bad mask fails fast
-        pixel_type = ("half" if info.bit_depth == 16 else "float") if info.is_float else "uint8"
-        pixels = _decode(inp, path, info.channels, pixel_type)
+        try:
+            return _decoded(path, inp, info, tonemap)
+        except MemoryError:
+            raise PanoramaError(
+                path, f"out of memory decoding {info.width}x{info.height}"
+            ) from None
+
+
+def _decoded(path: Path, inp: oiio.ImageInput, info: PanoramaInfo, tonemap: ToneMap) -> Panorama:
+    """The panorama of an open, checked file (read_panorama's work)."""
+    valid = _read_mask(path, info)  # before the big decode: a bad mask fails fast
+    pixel_type = ("half" if info.bit_depth == 16 else "float") if info.is_float else "uint8"
+    pixels = _decode(inp, path, info.channels, pixel_type)
     if info.data_window is not None:
         pixels, stored = _in_display_window(pixels, info)
         valid = stored if valid is None else valid & stored

@@ -169,28 +169,45 @@ def plan_shards(
     return specs
 
 
+_FILE_FACTS = ("bytes", "mtime_ns", "inode", "ctime_ns", "limits")  # in no sample
+VERSION = 1  # of what a shard holds, given its rows: raised when the code changes it
+
+
 def _plan_digest(
-    task: TaskSet, specs: list[ShardSpec], with_maps: bool, map_dtype: str, layout: Layout
+    task: TaskSet,
+    specs: list[ShardSpec],
+    with_maps: bool,
+    map_dtype: str,
+    layout: Layout,
+    panoramas: dict[str, dict],
 ) -> str:
-    """What the shards are made of: rows per shard, maps, and the captions' bytes."""
-    digest = hashlib.sha256(f"{with_maps}:{map_dtype}".encode())
+    """What the shards are made of: the rows of each shard (every column), maps, the captions'
+    bytes, the ingest rows of their panoramas (source, licence, metadata columns) and VERSION."""
+    digest = hashlib.sha256(f"{VERSION}:{with_maps}:{map_dtype}".encode())
     if layout.captions_table.exists():
         digest.update(layout.captions_table.read_bytes())
+    used = sorted({row["pano_id"] for spec in specs for row in spec.rows})
+    sources = [{k: v for k, v in panoramas[p].items() if k not in _FILE_FACTS} for p in used]
+    digest.update(json.dumps(sources, sort_keys=True, default=str).encode())
     for spec in specs:
         digest.update(f"|{spec.index}:".encode())
-        digest.update(",".join(row[task.key] for row in spec.rows).encode())
+        digest.update(json.dumps(spec.rows, sort_keys=True, default=str).encode())
     return digest.hexdigest()
 
 
 def write(dataset: Dataset, folder: Path, settings: ShardsConfig, executor: Executor) -> dict:
     """Write the shards of every task set whose plan is not written yet into folder, with
-    their indexes, statistics and the dataset card."""
+    their indexes, statistics and the dataset card. A shard whose worker died is named in the
+    summary ("failed"); its group's index, the statistics and the card wait for a run that
+    writes it."""
     folder.mkdir(parents=True, exist_ok=True)
     remove_temporaries(folder)
     summary = {}
     for task in (task for task in TASK_SETS if task.name in dataset.rows):
         for group, rows in dataset.groups(task):
             summary[group] = _write_group(dataset, folder, settings, executor, task, group, rows)
+    if any("failed" in facts for facts in summary.values()):
+        return summary
     stats = statistics(
         dataset.rows[TASK_SETS[0].name],
         list(dataset.panoramas.values()),
@@ -234,7 +251,9 @@ def _write_group(
     specs = plan_shards(
         rows, task.name, dataset.seed, settings.max_samples, settings.max_bytes, sizes, group
     )
-    digest = _plan_digest(task, specs, with_maps, settings.map_dtype, dataset.layout)
+    digest = _plan_digest(
+        task, specs, with_maps, settings.map_dtype, dataset.layout, dataset.panoramas
+    )
     todo = _reset_if_replanned(folder, group, specs, digest)
     work = functools.partial(
         write_one,
@@ -244,8 +263,11 @@ def _write_group(
         with_maps=with_maps,
         map_dtype=settings.map_dtype,
     )
-    for _ in executor.map(work, todo, desc=f"shards {group}", unit="shard"):
-        pass
+    failed = lambda spec, reason: f"{spec.name}: {reason}"
+    results = executor.map(work, todo, desc=f"shards {group}", unit="shard", on_failure=failed)
+    failures = [result for result in results if isinstance(result, str)]
+    if failures:  # the group stays pending; the next run writes the missing shards
+        return {"samples": len(rows), "shards": len(specs), "failed": failures}
     shards = [
         (p.name, len(spec.rows), p.stat().st_size)
         for p, spec in zip(shard_paths(folder, group), specs)

@@ -363,12 +363,17 @@ def _offline_batch(views: Sequence[Mapping], render_folder: Path) -> list[dict]:
 
 
 def offline_scores(views: list[dict], render_folder: Path, executor: Executor) -> list[dict]:
-    """Every view's score rows by the offline scorer, batches of views spread over the executor."""
+    """Every view's score rows by the offline scorer, batches of views spread over the executor
+    (a batch whose worker died has failed rows saying so; the next run scores it again)."""
     batches = [views[i : i + OFFLINE_BATCH] for i in range(0, len(views), OFFLINE_BATCH)]
     work = functools.partial(_offline_batch, render_folder=render_folder)
-    return [
-        row for rows in executor.map(work, batches, desc="aesthetic", unit="batch") for row in rows
+    failed = lambda batch, reason: [
+        _score_row(view, c, OFFLINE_SCORER, status="failed", via="offline", reason=reason)
+        for view in batch
+        for c in CRITERIA
     ]
+    results = executor.map(work, batches, desc="aesthetic", unit="batch", on_failure=failed)
+    return [row for rows in results for row in rows]
 
 
 def _model_row(view: Mapping, criterion: str, model: str, item: Result | Skipped) -> dict:

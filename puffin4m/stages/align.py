@@ -9,6 +9,9 @@ Layout of OUT/align/:
                                            (written when no --shard is given)
 
 Render reads `Layout.rotations(policy)`; the upright copies are only for people who want them.
+A chunk is keyed by its panoramas' content and masks, the config sections alignment reads and
+VERSION; a chunk whose worker died has failed rows saying so, done again by --retry-failed.
+Failure reasons do not name the file (the row does), so equal problems count together.
 """
 
 from __future__ import annotations
@@ -20,8 +23,8 @@ import numpy as np
 
 from puffin4m.engine import chunks, tables
 from puffin4m.engine.config import PipelineConfig
-from puffin4m.engine.layout import Layout, policy_rotation
-from puffin4m.engine.stage import Context, Stage, table_status
+from puffin4m.engine.layout import Layout, PanoramaFile, policy_rotation
+from puffin4m.engine.stage import Context, Stage, chunk_status, table_status
 from puffin4m.geometry.camera import direction_to_equirect, equirect_to_direction
 from puffin4m.imaging import alignment
 from puffin4m.imaging.panorama_io import (
@@ -33,6 +36,7 @@ from puffin4m.imaging.panorama_io import (
 )
 from puffin4m.imaging.renderer import bilinear_equirect
 
+VERSION = 1  # of what a chunk's outputs are, given its inputs: raised when the code changes them
 BLOCK_ROWS = 256  # rows of an upright panorama resampled at once: bounds temporary memory
 
 
@@ -89,12 +93,18 @@ def gravity_row(pano_id: str, path: str, gravity: alignment.Gravity) -> dict:
     )
 
 
-def measure(pano_id: str, path: str, config: PipelineConfig) -> tuple[Panorama | None, dict]:
-    """Decode one panorama and estimate its gravity: (the panorama, None if unreadable; its row)."""
+def measure(
+    pano_id: str, path: str, config: PipelineConfig, source: PanoramaFile | None = None
+) -> tuple[Panorama | None, dict]:
+    """Decode one panorama and estimate its gravity: (the panorama, None if unreadable or
+    changed since ingest (`source`); its row)."""
+    changed = source.changed() if source is not None else None
+    if changed:
+        return None, _row(pano_id, path, "failed", changed)
     try:
         pano = read_panorama(path, config.limits, config.tonemap)
     except PanoramaError as error:
-        return None, _row(pano_id, path, "failed", str(error))
+        return None, _row(pano_id, path, "failed", error.reason)
     return pano, gravity_row(pano_id, path, alignment.estimate_gravity(pano.rgb, config.align))
 
 
@@ -118,7 +128,7 @@ def align_chunk(chunk: chunks.Chunk, layout: Layout, config: PipelineConfig) -> 
     def fill(folder: Path) -> None:
         rows = []
         for item in chunk.items:
-            pano, row = measure(item.pano_id, item.path, config)
+            pano, row = measure(item.pano_id, item.path, config, item)
             rotation = policy_rotation(row, config.align.policy) if pano is not None else None
             if config.align.write_aligned and rotation is not None:
                 row["aligned_file"] = f"chunks/{chunk.chunk_id}/" + write_upright(
@@ -134,7 +144,7 @@ def align(ctx: Context) -> dict:
     """Align every chunk not done yet (of this --shard only, if given); merge without --shard.
     With [align] write_aligned, chunks done without upright copies are done again."""
     layout, config = ctx.layout, ctx.config
-    planned = chunks.panorama_chunks(layout, config)
+    planned = plan(layout, config)
     work = functools.partial(align_chunk, layout=layout, config=config)
     write_aligned = config.align.write_aligned
     lacks_copies = lambda folder: write_aligned and not (folder / "aligned").is_dir()
@@ -145,6 +155,7 @@ def align(ctx: Context) -> dict:
         ctx.executor,
         "align",
         redo=lacks_copies,
+        retry_failed=ctx.retry_failed,
     )
     summary = {"chunks": len(planned), "chunks_run": ran}
     if ctx.shard is None:
@@ -152,10 +163,34 @@ def align(ctx: Context) -> dict:
     return summary
 
 
+def plan(layout: Layout, config: PipelineConfig) -> list[chunks.Chunk]:
+    """The align chunks (the same as render's), fingerprinted by their inputs."""
+    return [
+        chunks.Chunk(
+            c.chunk_id,
+            c.pano_ids,
+            c.items,
+            chunks.fingerprint(
+                VERSION,
+                config.align,
+                config.limits,
+                config.tonemap,
+                [item.content for item in c.items],
+            ),
+        )
+        for c in chunks.panorama_chunks(layout, config)
+    ]
+
+
+def failed_rows(chunk: chunks.Chunk, reason: str) -> list[dict]:
+    """Rows of a chunk whose worker died: each of its panoramas failed with the reason."""
+    return [_row(item.pano_id, item.path, "failed", reason) for item in chunk.items]
+
+
 def merge(layout: Layout, planned: list[chunks.Chunk]) -> dict:
     """alignments.parquet from the planned chunks, plus ingest's rejections as failed rows."""
     rejected = [
-        _row(item.pano_id, item.path, "failed", reason)
+        _row(item.pano_id, item.path, "failed", reason.removeprefix(f"{item.path}: "))
         for item, reason in layout.rejected_panoramas()
     ]
     table = chunks.merged_table(
@@ -165,6 +200,7 @@ def merge(layout: Layout, planned: list[chunks.Chunk]) -> dict:
         tables.ALIGNMENTS,
         ["pano_id"],
         rejected,
+        failed_rows,
     )
     tables.write_arrow(layout.alignments_table, table)
     statuses = table["status"].to_pylist()
@@ -183,7 +219,13 @@ class Align(Stage):
         return align(ctx)
 
     def status(self, ctx: Context) -> dict:
-        return table_status(ctx.layout.alignments_table)
+        report = chunk_status(ctx.layout.chunks_dir("align"), plan(ctx.layout, ctx.config))
+        table = table_status(ctx.layout.alignments_table)
+        return (
+            {**table, **report}
+            if report["state"] == "done"
+            else {**report, **{k: v for k, v in table.items() if k != "state"}}
+        )
 
 
 STAGE = Align()

@@ -58,9 +58,15 @@ def _row(pass_name: str, model: str, item: Result | Skipped) -> dict:
     return row
 
 
+def _reason(item: Result | Skipped) -> str:
+    """Why an item failed: its own reason, or its cached record's."""
+    record = getattr(item, "record", None)
+    return item.reason or (record or {}).get("reason") or "no reason recorded"
+
+
 def _pass_stats(items: list[Result | Skipped]) -> dict:
     statuses = Counter(item.status for item in items)
-    reasons = Counter(item.reason for item in items if item.status == "failed")
+    reasons = Counter(_reason(item) for item in items if item.status == "failed")
     return {
         "views": len(items),
         **{s: statuses.get(s, 0) for s in ("ok", "failed", "pending")},

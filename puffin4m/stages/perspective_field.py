@@ -23,12 +23,10 @@ from puffin4m.geometry.perspective_fields import camera_map
 
 
 def map_chunk(chunk: chunks.Chunk, layout: Layout, dtype: str) -> None:
-    labels = tables.read_table(layout.chunks_dir("render") / chunk.chunk_id / "labels.parquet")
-    columns = ["view_id", "roll", "pitch", "vfov", "width", "height"]
-    columns += [name for name in ("lens", "k1") if name in labels.column_names]
+    labels = tables.read_rows(layout.chunks_dir("render") / chunk.chunk_id / "labels.parquet")
 
     def fill(folder: Path) -> None:
-        for row in labels.select(columns).to_pylist():
+        for row in labels:
             cmap = camera_map(
                 row["roll"],
                 row["pitch"],
@@ -44,16 +42,17 @@ def map_chunk(chunk: chunks.Chunk, layout: Layout, dtype: str) -> None:
 
 
 def plan(ctx: Context) -> list[chunks.Chunk]:
-    """One chunk per render chunk of this shard, fingerprinted by that chunk's labels."""
+    """One chunk per render chunk of this shard, fingerprinted by that chunk's labels and the
+    map type (no labels: a render chunk whose worker died)."""
     planned = []
     render_chunks = chunks.panorama_chunks(ctx.layout, ctx.config)
+    render_dir = ctx.layout.chunks_dir("render")
     for chunk in chunks.select_shard(render_chunks, ctx.shard):
-        labels = ctx.layout.chunks_dir("render") / chunk.chunk_id / "labels.parquet"
-        if not labels.is_file():
+        if not (render_dir / chunk.chunk_id / chunks.MANIFEST).is_file():
             raise MissingInput(f"render chunk {chunk.chunk_id} is not done: run render first")
-        planned.append(
-            chunks.Chunk(chunk.chunk_id, chunk.pano_ids, (), chunks.fingerprint_files([labels]))
-        )
+        labels = render_dir / chunk.chunk_id / "labels.parquet"
+        fingerprint = chunks.fingerprint(ctx.config.perspective_field.dtype, labels)
+        planned.append(chunks.Chunk(chunk.chunk_id, chunk.pano_ids, (), fingerprint))
     return planned
 
 

@@ -11,7 +11,11 @@ Layout of OUT/render/:
 
 A panorama is decoded once, its pyramid built once, and all its views sampled from it; its
 cameras are seeded from the global seed and its content hash, so the output is the same for
-any number of workers, any executor and any order.
+any number of workers, any executor and any order. A chunk is keyed by the content of its
+panoramas and their masks, their alignments, the config sections rendering reads and VERSION,
+so a change to any of them renders exactly the chunks it affects again; a file changed since
+ingest is not rendered under its old id, and a chunk whose worker died (or whose alignment
+did) is recorded as failed with the reason and done again by --retry-failed.
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ import pyarrow.compute as pc
 from puffin4m.engine import chunks, tables
 from puffin4m.engine.config import PipelineConfig
 from puffin4m.engine.errors import MissingInput
-from puffin4m.engine.layout import Layout, policy_rotation
+from puffin4m.engine.layout import Layout, PanoramaFile, policy_rotation
 from puffin4m.engine.stage import Context, Stage, chunk_status
 from puffin4m.geometry.camera import Camera, corner_distortion, relative_rotation, row_lens
 from puffin4m.geometry.sampling import (
@@ -41,6 +45,8 @@ from puffin4m.geometry.terms import load_vocabulary
 from puffin4m.imaging.panorama_io import Panorama, PanoramaError, encode_jpeg, read_panorama
 from puffin4m.imaging.renderer import render_views
 from puffin4m.text import formats
+
+VERSION = 1  # of what a chunk's outputs are, given its inputs: raised when the code changes them
 
 
 def view_id(pano_id: str, index: int) -> str:
@@ -149,6 +155,9 @@ def render_panorama(
     from one decode and one pyramid into folder/views, through its R_align when it has one."""
     if item.skip:
         return PanoramaViews(_status(item.pano_id, item.path, "skipped", item.skip))
+    changed = item.source.changed()
+    if changed:
+        return PanoramaViews(_status(item.pano_id, item.path, "failed", f"{item.path}: {changed}"))
     try:
         pano = read_panorama(item.path, config.limits, config.tonemap)
     except PanoramaError as error:
@@ -330,12 +339,23 @@ def photography_rows(
     return rows
 
 
+def _guarded(
+    item: RenderItem, folder: Path, chunk_id: str, config: PipelineConfig
+) -> PanoramaViews:
+    """render_panorama, with running out of memory recorded as the panorama's failure."""
+    try:
+        return render_panorama(item, folder, chunk_id, config)
+    except MemoryError:
+        reason = f"{item.path}: out of memory rendering"
+        return PanoramaViews(_status(item.pano_id, item.path, "failed", reason))
+
+
 def render_chunk(chunk: chunks.Chunk, layout: Layout, config: PipelineConfig) -> None:
     """Render a chunk of panoramas into its own folder, which appears whole."""
 
     def fill(folder: Path) -> None:
         (folder / "views").mkdir()
-        results = [render_panorama(item, folder, chunk.chunk_id, config) for item in chunk.items]
+        results = [_guarded(item, folder, chunk.chunk_id, config) for item in chunk.items]
         for name, schema in output_tables(config).items():
             rows = [row for result in results for row in getattr(result, name)]
             tables.write_table(folder / f"{name}.parquet", rows, schema)
@@ -369,28 +389,60 @@ class RenderItem:
     """A panorama to render: where it is, the R_align to sample it through (None: as captured),
     or why it is skipped (alignment found no structure and the policy is "skip")."""
 
-    pano_id: str
-    path: str
+    source: PanoramaFile
     rotation: tuple | None = None
     skip: str | None = None
 
+    @property
+    def pano_id(self) -> str:
+        return self.source.pano_id
 
-def aligned_plan(ctx: Context) -> list[chunks.Chunk]:
-    """The chunks of this shard with each panorama's R_align, once the align stage has run
-    (else as captured); a chunk is fingerprinted by its alignments, so it is redone when they
-    change."""
+    @property
+    def path(self) -> str:
+        return self.source.path
+
+
+def _fingerprint(chunk: chunks.Chunk, config: PipelineConfig, alignments: Path | None) -> str:
+    """What a chunk's outputs depend on."""
+    return chunks.fingerprint(
+        VERSION,
+        config.seed,
+        config.render,
+        config.limits,
+        config.tonemap,
+        config.align.policy,
+        [item.content for item in chunk.items],
+        alignments,
+    )
+
+
+def aligned_plan(ctx: Context, shard: tuple[int, int] | None = None) -> list[chunks.Chunk]:
+    """The chunks of a shard (all with None) with each panorama's R_align, once the align
+    stage has run (else as captured), fingerprinted by their inputs. A chunk whose alignment
+    failed as a whole (its worker died) renders nothing and says why."""
     layout, config = ctx.layout, ctx.config
-    planned = chunks.select_shard(chunks.panorama_chunks(layout, config), ctx.shard)
-    if not layout.chunks_dir("align").is_dir():
+    planned = chunks.select_shard(chunks.panorama_chunks(layout, config), shard)
+    align_dir = layout.chunks_dir("align")
+    if not align_dir.is_dir():
         return [
             chunks.Chunk(
-                c.chunk_id, c.pano_ids, tuple(RenderItem(i.pano_id, i.path) for i in c.items)
+                c.chunk_id,
+                c.pano_ids,
+                tuple(RenderItem(i) for i in c.items),
+                _fingerprint(c, config, None),
             )
             for c in planned
         ]
     result = []
     for chunk in planned:
-        table = layout.chunks_dir("align") / chunk.chunk_id / "alignments.parquet"
+        failed = chunks.recorded_failure(align_dir, chunk.chunk_id)
+        if failed:
+            skip = f"not rendered, alignment failed: {failed}"
+            items = tuple(RenderItem(i, skip=f"{i.path}: {skip}") for i in chunk.items)
+            fingerprint = _fingerprint(chunk, config, None) + f":{failed}"
+            result.append(chunks.Chunk(chunk.chunk_id, chunk.pano_ids, items, fingerprint))
+            continue
+        table = align_dir / chunk.chunk_id / "alignments.parquet"
         if not table.is_file():
             raise MissingInput(f"align chunk {chunk.chunk_id} is not done: run align first")
         rows = {row["pano_id"]: row for row in tables.read_rows(table)}
@@ -406,22 +458,19 @@ def aligned_plan(ctx: Context) -> list[chunks.Chunk]:
                 )
             )
             items.append(
-                RenderItem(
-                    item.pano_id,
-                    item.path,
-                    None if rotation is None else tuple(rotation.ravel()),
-                    skip,
-                )
+                RenderItem(item, None if rotation is None else tuple(rotation.ravel()), skip)
             )
         result.append(
             chunks.Chunk(
-                chunk.chunk_id, chunk.pano_ids, tuple(items), chunks.fingerprint_files([table])
+                chunk.chunk_id, chunk.pano_ids, tuple(items), _fingerprint(chunk, config, table)
             )
         )
     return result
 
 
 def has_failures(folder: Path) -> bool:
+    if not (folder / "status.parquet").is_file():
+        return True  # its worker died: nothing but the manifest was written
     status = tables.read_table(folder / "status.parquet")
     return bool(pc.any(pc.not_equal(status["status"], "ok")).as_py())
 
@@ -429,20 +478,28 @@ def has_failures(folder: Path) -> bool:
 def render(ctx: Context) -> dict:
     """Render every chunk not done yet (of this --shard only, if given); merge without --shard."""
     check_lenses(ctx.config.render)
-    planned = chunks.panorama_chunks(ctx.layout, ctx.config)
+    todo = aligned_plan(ctx, ctx.shard)
     work = functools.partial(render_chunk, layout=ctx.layout, config=ctx.config)
     ran = chunks.run_chunks(
         ctx.layout.chunks_dir("render"),
-        aligned_plan(ctx),
+        todo,
         work,
         ctx.executor,
         "render",
         redo=has_failures if ctx.retry_failed else lambda folder: False,
+        retry_failed=ctx.retry_failed,
     )
-    summary = {"chunks": len(planned), "chunks_run": ran}
+    summary = {"chunks": len(chunks.panorama_chunks(ctx.layout, ctx.config)), "chunks_run": ran}
     if ctx.shard is None:
-        summary.update(merge(ctx.layout, planned, ctx.config))
+        summary.update(merge(ctx.layout, todo, ctx.config))
     return summary
+
+
+def failed_rows(chunk: chunks.Chunk, reason: str) -> list[dict]:
+    """Status rows of a chunk whose worker died: each of its panoramas failed with the reason."""
+    return [
+        _status(item.pano_id, item.path, "failed", f"{item.path}: {reason}") for item in chunk.items
+    ]
 
 
 def merge(layout: Layout, planned: list[chunks.Chunk], config: PipelineConfig) -> dict:
@@ -459,6 +516,7 @@ def merge(layout: Layout, planned: list[chunks.Chunk], config: PipelineConfig) -
             tables.RENDER_STATUS,
             ["path"],
             rejected,
+            failed_rows,
         )
     }
     for name, schema in output_tables(config).items():
@@ -493,7 +551,10 @@ class Render(Stage):
         return render(ctx)
 
     def status(self, ctx: Context) -> dict:
-        planned = chunks.panorama_chunks(ctx.layout, ctx.config)
+        try:
+            planned = aligned_plan(ctx)
+        except MissingInput:  # align not finished: nothing of render can be done yet
+            planned = chunks.panorama_chunks(ctx.layout, ctx.config)
         return chunk_status(ctx.layout.chunks_dir("render"), planned, "status.parquet")
 
 

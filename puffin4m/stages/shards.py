@@ -10,8 +10,11 @@ training. The format is `puffin4m.outputs.webdataset`; `dataset(ctx)` is what ev
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
+from puffin4m.engine.atomic import write_bytes
 from puffin4m.engine.layout import Layout
+from puffin4m.engine.lease import STATE_DIR
 from puffin4m.engine.stage import Context, Stage
 from puffin4m.outputs import WRITERS, provenance
 from puffin4m.outputs.dataset import TASK_SETS, Dataset, TaskSet
@@ -98,19 +101,40 @@ class Shards(Stage):
     reads = ("ingest", "split", "render", "caption", "aesthetic")
 
     def run(self, ctx: Context) -> dict:
-        """Write the shards of every task set whose plan is not written yet."""
+        """Write the shards of every task set whose plan is not written yet; when all are
+        written, the completion record (every task set's plan digest) last."""
         writer = WRITERS["webdataset"]
-        return writer.write(dataset(ctx), ctx.layout.shards_dir, ctx.config.shards, ctx.executor)
+        summary = writer.write(dataset(ctx), ctx.layout.shards_dir, ctx.config.shards, ctx.executor)
+        if not any("failed" in facts for facts in summary.values()):
+            record = {"plans": _plan_digests(ctx.layout), "tasks": summary}
+            write_bytes(_completion_path(ctx.layout), json.dumps(record, sort_keys=True).encode())
+        return summary
 
     def status(self, ctx: Context) -> dict:
-        plans = sorted(ctx.layout.shards_dir.glob("*.wids.json"))
-        if not plans:
+        """done, with the samples of each task set, when the last completion record names every
+        task set's current plan; else pending (a run stopped part-way, or a plan changed)."""
+        try:
+            record = json.loads(_completion_path(ctx.layout).read_text())
+        except (OSError, ValueError):
             return {"state": "pending"}
-        counts = {
-            p.name.split(".")[0]: sum(s["nsamples"] for s in json.loads(p.read_text())["shardlist"])
-            for p in plans
-        }
-        return {"state": "done", **counts}
+        current = _plan_digests(ctx.layout)
+        finished = [t.name for t in TASK_SETS if current.get(t.name) == record["plans"].get(t.name)]
+        counts = {name: record["tasks"][name]["samples"] for name in finished}
+        return {"state": "done" if len(finished) == len(TASK_SETS) else "pending", **counts}
+
+
+def _completion_path(layout: Layout) -> Path:
+    return layout.root / STATE_DIR / "shards.done.json"
+
+
+def _plan_digests(layout: Layout) -> dict[str, str]:
+    """The plan digest of each task set whose plan file is there."""
+    digests = {}
+    for task in TASK_SETS:
+        plan = layout.shards_dir / f"{task.name}.plan.json"
+        if plan.is_file():
+            digests[task.name] = json.loads(plan.read_text())["digest"]
+    return digests
 
 
 STAGE = Shards()

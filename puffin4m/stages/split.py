@@ -143,6 +143,9 @@ def assign_split(
 
 def sign_panorama(item: PanoramaFile, config: PipelineConfig) -> dict:
     """{pano_id, signature (16 hex digits or None), reason} of one panorama."""
+    changed = item.changed()
+    if changed:
+        return {"pano_id": item.pano_id, "signature": None, "reason": f"{item.path}: {changed}"}
     try:
         pano = read_panorama(item.path, config.limits, config.tonemap)
     except PanoramaError as error:
@@ -171,7 +174,15 @@ def split(ctx: Context) -> dict:
     signed = {
         row["pano_id"]: row
         for row in executor.map(
-            functools.partial(sign_panorama, config=config), todo, desc="split", unit="pano"
+            functools.partial(sign_panorama, config=config),
+            todo,
+            desc="split",
+            unit="pano",
+            on_failure=lambda item, reason: {
+                "pano_id": item.pano_id,
+                "signature": None,
+                "reason": f"{item.path}: {reason}",
+            },
         )
     }
     rows = [previous.get(item.pano_id) or signed[item.pano_id] for item in items]

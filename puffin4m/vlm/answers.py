@@ -84,8 +84,12 @@ async def answer_online(
 
         for pass_name in passes:  # in PASS_ORDER: an input pass starts first
             started[pass_name] = asyncio.ensure_future(one(pass_name))
-        for pass_name in passes:
-            results[pass_name].append(await started[pass_name])
+        try:
+            done = [await started[pass_name] for pass_name in passes]
+        finally:  # a pass that raised (the endpoint refuses): the view's other passes stop too
+            await _cancelled(started.values())
+        for pass_name, result in zip(passes, done):
+            results[pass_name].append(result)
 
     stream = iter(labels)
     async with client:
@@ -102,9 +106,17 @@ async def answer_online(
             try:
                 await asyncio.gather(*workers)
             finally:
-                for task in workers:
-                    task.cancel()
+                await _cancelled(workers)
     return results
+
+
+async def _cancelled(tasks) -> None:
+    """Cancel the tasks not finished and wait for them, so that none is left running (on a
+    closed session) or with an exception nobody retrieves."""
+    tasks = list(tasks)
+    for task in tasks:
+        task.cancel()
+    await asyncio.gather(*tasks, return_exceptions=True)
 
 
 def export_requests(

@@ -12,7 +12,9 @@ reached, and returns an `Outcome`:
   up to the cap. Nothing was answered, so nothing is recorded and the next run tries again.
 
 HTTP 401, 403 and 404 mean a wrong key, endpoint or model for every request alike: they raise
-`EndpointError`, which stops the run instead of failing every view.
+`EndpointError` at once (no retries), which stops the run instead of failing every view. Any
+response body quoted in a reason or error is one line, truncated, with the API key and
+anything that looks like a credential blanked out.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import asyncio
 import email.utils
 import json
 import random
+import re
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -33,6 +36,10 @@ from puffin4m.vlm.requests import Request, Verdict, endpoint_url
 if TYPE_CHECKING:
     import aiohttp
 
+BODY_CHARS = 200  # of a response body quoted in a reason or error
+_CREDENTIALS = re.compile(
+    r"(?i)(bearer|basic|token|api[-_ ]?key|authorization)([\"':= ]+)[^\s\"',}]+"
+)
 FATAL_STATUS = {401, 403, 404}
 REFUSED_STATUS = {400, 413, 422}  # the request itself is wrong: settled, never retried
 
@@ -99,6 +106,17 @@ class _Attempt:
     retry_after: float | None = None
 
 
+def quoted_body(payload: bytes, secret: str | None = None) -> str:
+    """A response body fit for a message: one line, at most BODY_CHARS characters, the key
+    (`secret`) and anything that looks like a credential replaced by '***'."""
+    text = payload.decode(errors="replace")
+    if secret:
+        text = text.replace(secret, "***")
+    text = _CREDENTIALS.sub(lambda m: f"{m.group(1)}{m.group(2)}***", text)
+    text = " ".join(text.split())
+    return text if len(text) <= BODY_CHARS else text[:BODY_CHARS] + "..."
+
+
 def _summary(reasons: list[str]) -> str:
     """'HTTP 503 (x3), timeout after 2 s': each distinct reason once, in order of appearance."""
     return ", ".join(r if n == 1 else f"{r} (x{n})" for r, n in Counter(reasons).items())
@@ -119,6 +137,7 @@ class ChatClient:
         self.policy = policy
         self.concurrency = concurrency
         self.requests_sent = 0
+        self._secret = api_key
         self._headers = {"Content-Type": "application/json"}
         if api_key:
             self._headers["Authorization"] = f"Bearer {api_key}"
@@ -172,11 +191,12 @@ class ChatClient:
             return _Attempt(reason=f"connection error ({type(error).__name__})")
         if status in FATAL_STATUS:
             raise EndpointError(
-                f"HTTP {status} from {self.url}: {payload[:300].decode(errors='replace')}"
+                f"HTTP {status} from {self.url} (check the endpoint, model "
+                f"and API key): {quoted_body(payload, self._secret)}"
             )
         if status in REFUSED_STATUS:
             return _Attempt(
-                reason=f"HTTP {status}: {payload[:200].decode(errors='replace')}", refused=True
+                reason=f"HTTP {status}: {quoted_body(payload, self._secret)}", refused=True
             )
         if status != 200:
             return _Attempt(reason=f"HTTP {status}", retry_after=retry_after)
