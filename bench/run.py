@@ -34,6 +34,7 @@ SECTIONS = {
     "caption": "bench.caption",
     "align": "bench.align",
     "lens": "bench.lens",
+    "reliability": "bench.reliability",
 }
 
 

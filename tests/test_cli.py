@@ -155,7 +155,7 @@ def test_every_config_option_is_the_one_validating_option():
 @pytest.mark.parametrize("command", CONFIG_COMMANDS, ids=" ".join)
 @pytest.mark.parametrize(
     "text, message",
-    [("[render\nwidth = 1", "cannot read the config"), ("[render]\nwidth = -5\n", "[render]")],
+    [("[render\nwidth = 1", "cannot read the config"), ("[render]\nwidth = -5\n", "render.width")],
     ids=["bad TOML", "bad value"],
 )
 def test_a_bad_config_is_one_error_line_in_every_command(runner, tmp_path, command, text, message):

@@ -760,3 +760,4 @@ def test_a_chunk_claimed_by_a_live_job_is_left_to_it(tmp_path):
         holder.wait()
     done.clear()
     assert chunks.run_chunks(tmp_path, planned, done.append, Executor(), "test") == 2
+    assert not (tmp_path / chunks.CLAIMS).exists()  # released, folder and all

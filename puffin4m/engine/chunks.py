@@ -183,29 +183,35 @@ def merged_table(
 
 
 def _claim(folder: Path, chunk: Chunk) -> bool:
-    """Take the chunk for this process unless a live one holds it (another --shard job)."""
-    claims = folder / CLAIMS
-    claims.mkdir(parents=True, exist_ok=True)
+    """Take the chunk for this process unless a live one holds it (another --shard job). The
+    claim file appears whole, by a hard link of a file holding this process's token, which
+    fails when the claim exists (also over NFS); a dead holder's claim is taken over."""
+    claims, token = folder / CLAIMS, owner_token()
     path = claims / chunk.chunk_id
-    for _ in range(2):
+    for _ in range(3):
+        mine = claims / f".{chunk.chunk_id}.{token}"
         try:
-            descriptor = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-        except FileExistsError:
+            claims.mkdir(parents=True, exist_ok=True)
+            mine.write_text(token)
             try:
+                os.link(mine, path)
+                return True
+            except FileExistsError:
                 holder = path.read_text()
-            except FileNotFoundError:
-                continue
-            if holder == owner_token() or not owner_alive(holder, folder):
-                path.unlink(missing_ok=True)
-                continue
-            return False
-        with os.fdopen(descriptor, "w") as handle:
-            handle.write(owner_token())
-        return True
+            if holder == token:
+                return True
+            if owner_alive(holder, folder):
+                return False
+            path.unlink(missing_ok=True)
+        except FileNotFoundError:  # the claims folder was just removed by another job
+            continue
+        finally:
+            mine.unlink(missing_ok=True)
     return False
 
 
 def _release(folder: Path, chunks: list[Chunk]) -> None:
+    """Drop this process's claims, and the claims folder once it is empty."""
     for chunk in chunks:
         path = folder / CLAIMS / chunk.chunk_id
         try:
@@ -213,6 +219,10 @@ def _release(folder: Path, chunks: list[Chunk]) -> None:
                 path.unlink()
         except FileNotFoundError:
             pass
+    try:
+        (folder / CLAIMS).rmdir()
+    except OSError:  # absent, or another job's claims are in it
+        pass
 
 
 def run_chunks(

@@ -24,6 +24,7 @@ import functools
 import hashlib
 import math
 import os
+import resource
 import stat
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
@@ -234,12 +235,58 @@ def read_panorama(
     path = Path(path)
     with _open(path) as inp:
         info = _checked_info(path, inp, limits)
+        needed, available = _decode_bytes(info), memory_available()
+        if needed > available:
+            raise PanoramaError(
+                path,
+                f"out of memory decoding {info.width}x{info.height} (needs about "
+                f"{needed >> 20} MiB, {available >> 20} MiB available)",
+            )
         try:
             return _decoded(path, inp, info, tonemap)
         except MemoryError:
             raise PanoramaError(
                 path, f"out of memory decoding {info.width}x{info.height}"
             ) from None
+
+
+def _decode_bytes(info: PanoramaInfo) -> int:
+    """Bytes a decode holds at once: the stored samples, the uint8 RGB result and the validity
+    mask (a decoder that cannot allocate may abort the process instead of raising)."""
+    pixels = info.width * info.height
+    return pixels * (info.channels * info.bit_depth // 8 + 3 + 1)
+
+
+def memory_available() -> int:
+    """Bytes this process can still allocate: the least of the free memory, the address-space
+    limit left (RLIMIT_AS) and the cgroup's limit left."""
+    limits = []
+    try:
+        meminfo = Path("/proc/meminfo").read_text()
+        kb = next(
+            line.split()[1] for line in meminfo.splitlines() if line.startswith("MemAvailable")
+        )
+        limits.append(int(kb) << 10)
+    except (OSError, StopIteration):
+        pass
+    soft, _ = resource.getrlimit(resource.RLIMIT_AS)
+    if soft != resource.RLIM_INFINITY:
+        try:
+            status = Path("/proc/self/status").read_text()
+            size = next(
+                line.split()[1] for line in status.splitlines() if line.startswith("VmSize")
+            )
+            limits.append(soft - (int(size) << 10))
+        except (OSError, StopIteration):
+            pass
+    try:
+        cgroup = Path("/sys/fs/cgroup")
+        maximum = (cgroup / "memory.max").read_text().strip()
+        if maximum != "max":
+            limits.append(int(maximum) - int((cgroup / "memory.current").read_text()))
+    except (OSError, ValueError):
+        pass
+    return max(0, min(limits)) if limits else 1 << 62
 
 
 def _decoded(path: Path, inp: oiio.ImageInput, info: PanoramaInfo, tonemap: ToneMap) -> Panorama:
