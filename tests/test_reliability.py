@@ -457,10 +457,11 @@ def test_a_panorama_too_big_for_memory_fails_alone(tmp_path, config_path):
     import resource
 
     panos = write_panoramas(tmp_path / "panos", count=1)
-    write_image(panos / "bomb.png", np.zeros((8192, 16384, 3), np.uint8))  # a few hundred KB
+    # inside the default pixel limit; about 1 MB of PNG, 768 MiB of decoded pixels
+    write_image(panos / "bomb.png", np.zeros((11584, 23168, 3), np.uint8))
     assert (panos / "bomb.png").stat().st_size < 2_000_000
     out = tmp_path / "out"
-    # what the tool needs to start, plus less than the bomb's 384 MiB of decoded pixels
+    # what the tool needs to start, plus well under the bomb's decoded pixels
     started = subprocess.run(
         [
             sys.executable,
@@ -473,7 +474,7 @@ def test_a_panorama_too_big_for_memory_fails_alone(tmp_path, config_path):
     peak_kb = int(
         next(line for line in started.splitlines() if line.startswith("VmPeak")).split()[1]
     )
-    limit = peak_kb * 1024 + (100 << 20)
+    limit = peak_kb * 1024 + (300 << 20)
 
     def cap_memory():
         resource.setrlimit(resource.RLIMIT_AS, (limit, limit))

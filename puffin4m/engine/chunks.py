@@ -79,7 +79,7 @@ def select_shard(chunks: list[Chunk], shard: tuple[int, int] | None) -> list[Chu
 
 
 def _plain(value):
-    if dataclasses.is_dataclass(value):
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
         return {"type": type(value).__name__, **dataclasses.asdict(value)}
     if isinstance(value, Path):
         return hashlib.sha256(value.read_bytes()).hexdigest() if value.is_file() else None
@@ -169,7 +169,7 @@ def merged_table(
         )
     failures = {c.chunk_id: failure(folder, c) for c in planned}
     rows = list(extra_rows) + [
-        row for c in planned if failures[c.chunk_id] for row in failed_rows(c, failures[c.chunk_id])
+        row for c in planned if (why := failures[c.chunk_id]) for row in failed_rows(c, why)
     ]
     parts = [
         tables.concat_tables(

@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 from puffin4m.engine.errors import ConfigError
 
@@ -532,7 +533,7 @@ def _checked(values: dict, rules: dict[str, Rule], section: str | None) -> dict:
     return {key: rules[key].check(value, prefix + key) for key, value in values.items()}
 
 
-def _section(name: str, cls, values) -> object:
+def _section(name: str, cls, values) -> Any:
     if not isinstance(values, dict):
         raise ConfigError(f"{name}: expected a [{name}] table, got {values!r}")
     try:

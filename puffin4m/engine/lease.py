@@ -23,6 +23,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import BinaryIO
 
 from puffin4m.engine.errors import UserError
 
@@ -84,8 +85,8 @@ def owner_alive(token: str, near: str | Path) -> bool:
     while a lease of that host is live in the output folder holding `near` (always, when there
     is none to tell)."""
     try:
-        host, pid, start = token.rsplit("_", 2)
-        pid = int(pid)
+        host, pid_text, start = token.rsplit("_", 2)
+        pid = int(pid_text)
     except ValueError:
         return False  # not a token of this tool's: a leftover of an older layout
     if host == _HOST:
@@ -153,7 +154,7 @@ class OutputLock:
         self.out = Path(out)
         self.shared = shared
         self.command = command or " ".join(["puffin4m", *sys.argv[1:]])
-        self._handle = None
+        self._handle: BinaryIO | None = None
         self._lease_path: Path | None = None
         self._stop = threading.Event()
 
@@ -196,7 +197,8 @@ class OutputLock:
     def _renew(self) -> None:
         while not self._stop.wait(LEASE_RENEW_S):
             try:
-                os.utime(self._lease_path)
+                if self._lease_path is not None:
+                    os.utime(self._lease_path)
             except OSError:
                 pass
 
