@@ -762,3 +762,14 @@ def test_a_chunk_claimed_by_a_live_job_is_left_to_it(tmp_path):
     done.clear()
     assert chunks.run_chunks(tmp_path, planned, done.append, Executor(), "test") == 2
     assert not (tmp_path / chunks.CLAIMS).exists()  # released, folder and all
+
+
+def test_every_config_key_has_a_rule():
+    import dataclasses
+
+    from puffin4m.engine import config
+
+    for section, (_, cls) in config._SECTIONS.items():
+        assert {f.name for f in dataclasses.fields(cls)} == set(config.RULES[section]), section
+    for path in Path(__file__).resolve().parents[1].glob("pipelines/*.toml"):
+        config.load_config(path)  # every shipped pipeline passes its own checks

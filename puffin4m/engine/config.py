@@ -379,6 +379,14 @@ class Rule:
             return "one of " + ", ".join(repr(c) for c in self.choices)
         if self.kind == "names":
             return "a list of " + ", ".join(repr(c) for c in self.choices)
+        if self.kind == "texts":
+            return "a non-empty list of strings"
+        if self.kind == "sizes":
+            return "a list of [width, height] pairs of positive integers"
+        if self.kind == "exposure":
+            return " or ".join(repr(c) for c in self.choices) + " or a number > 0"
+        if self.kind == "numbers":
+            return "a list of numbers >= 0"
         noun = {
             "int": "an integer",
             "number": "a number",
@@ -416,6 +424,28 @@ class Rule:
             if not (isinstance(value, list) and value and all(v in self.choices for v in value)):
                 fail()
             return tuple(value)
+        if self.kind == "texts":
+            if not (isinstance(value, list) and value and all(isinstance(v, str) for v in value)):
+                fail()
+            return tuple(value)
+        if self.kind == "numbers":
+            if not (isinstance(value, list) and all(number(v) and v >= 0 for v in value)):
+                fail()
+            return tuple(float(v) for v in value)
+        if self.kind == "sizes":
+            whole = lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1
+            if not (
+                isinstance(value, list)
+                and all(isinstance(p, list) and len(p) == 2 and all(map(whole, p)) for p in value)
+            ):
+                fail()
+            return tuple((p[0], p[1]) for p in value)
+        if self.kind == "exposure":
+            if value in self.choices:
+                return value
+            if not (number(value) and math.isfinite(value) and value > 0):
+                fail()
+            return float(value)
         if self.kind == "int":
             if not (
                 isinstance(value, int) and not isinstance(value, bool) and self._in_range(value)
@@ -464,7 +494,15 @@ RULES: dict[str, dict[str, Rule]] = {
         "map_dtype": _DTYPE,
     },
     "ingest": {"min_height": _POSITIVE, "max_pixels": _POSITIVE, "aspect_slack": _COUNT},
-    "tonemap": {"key": _number(0, open_low=True), "white": _number(0, open_low=True)},
+    "tonemap": {
+        "key": _number(0, open_low=True),
+        "white": _number(0, open_low=True),
+        "curve": Rule("choice", choices=TONE_CURVE_NAMES),
+        "exposure": Rule("exposure", choices=EXPOSURES),
+        "knee": _number(0, 1, open_low=True, open_high=True),
+        "max_clipped": _number(0, 1, open_low=True, open_high=True),
+        "dark_stops": _number(0, open_low=True),
+    },
     "render": {
         "width": _POSITIVE,
         "height": _POSITIVE,
@@ -483,6 +521,18 @@ RULES: dict[str, dict[str, Rule]] = {
         "photography_neighbours": _COUNT,
         "photography_pitch_deg": _pair(-90, 90),
         "photography_offset_deg": _number(0, 90),
+        "max_magnification": _number(0, open_low=True),
+        "lens_models": Rule("texts"),
+        "lens_weights": Rule("numbers"),
+        "k1_hat": _pair(-10, 10),
+        "sizes": Rule("sizes"),
+        "size_weights": Rule("numbers"),
+        "sequences": _COUNT,
+        "sequence_views": _int(2),
+        "sequence_pitch_deg": _pair(-90, 90),
+        "sequence_yaw_step_deg": _pair(-180, 180),
+        "sequence_pitch_step_deg": _pair(-90, 90),
+        "sequence_roll_step_deg": _pair(-180, 180),
     },
     "split": {"heldout_fraction": _FRACTION, "near_duplicate_bits": _int(0, 64)},
     "caption": {
@@ -504,7 +554,12 @@ RULES: dict[str, dict[str, Rule]] = {
         "policy": Rule("choice", choices=("keep", "skip")),
         "write_aligned": Rule("bool"),
     },
-    "aesthetic": {"temperature": _number(0), "max_tokens": _POSITIVE, "min_criteria": _int(1, 4)},
+    "aesthetic": {
+        "temperature": _number(0),
+        "max_tokens": _POSITIVE,
+        "min_criteria": _int(1, 4),
+        "offline": Rule("bool"),
+    },
 }
 TOP_LEVEL = {"seed": _int(0), "name": Rule("text"), "description": Rule("text")}
 
