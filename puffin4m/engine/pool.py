@@ -89,9 +89,15 @@ class _Worker:
         self.item: Any = None
         self.busy = False
 
-    def give(self, item: Any) -> None:
+    def give(self, item: Any) -> bool:
+        """Hand over an item; False when the worker is already dead (it takes none)."""
         self.item, self.busy = item, True
-        self.conn.send(item)
+        try:
+            self.conn.send(item)
+        except OSError:  # died while idle (BrokenPipeError, ConnectionResetError)
+            self.busy = False
+            return False
+        return True
 
     def stop(self) -> None:
         self.conn.close()
@@ -114,9 +120,17 @@ def pool_map(
     here, as it would be without a pool."""
     pending = list(reversed(items))
     pool = [_Worker(context, function, initializer) for _ in range(min(workers, len(items)))]
+
+    def hand(index: int) -> None:
+        """Give the next item to pool[index], replacing the worker while it is dead."""
+        item = pending.pop()
+        while not pool[index].give(item):
+            pool[index].stop()
+            pool[index] = _Worker(context, function, initializer)
+
     try:
-        for worker in pool:
-            worker.give(pending.pop())
+        for index in range(len(pool)):
+            hand(index)
         while any(w.busy for w in pool):
             busy = [w for w in pool if w.busy]
             ready = wait([w.conn for w in busy] + [w.process.sentinel for w in busy])
@@ -134,7 +148,7 @@ def pool_map(
                         worker.busy = False
                         yield worker.item, value if status == "ok" else WorkerFailure(value)
                         if pending:
-                            worker.give(pending.pop())
+                            hand(index)
                         continue
                 if worker.process.sentinel in ready or not worker.process.is_alive():
                     worker.process.join()
@@ -144,7 +158,7 @@ def pool_map(
                     pool[index] = _Worker(context, function, initializer)
                     yield item, WorkerFailure(reason)
                     if pending:
-                        pool[index].give(pending.pop())
+                        hand(index)
     finally:
         for worker in pool:
             worker.stop()

@@ -111,16 +111,17 @@ class Shards(Stage):
         return summary
 
     def status(self, ctx: Context) -> dict:
-        """done, with the samples of each task set, when the last completion record names every
-        task set's current plan; else pending (a run stopped part-way, or a plan changed)."""
+        """done, with the samples of each shard group, when the last completion record names
+        every group's current plan; else pending (a run stopped part-way, or a plan changed)."""
         try:
             record = json.loads(_completion_path(ctx.layout).read_text())
         except (OSError, ValueError):
             return {"state": "pending"}
         current = _plan_digests(ctx.layout)
-        finished = [t.name for t in TASK_SETS if current.get(t.name) == record["plans"].get(t.name)]
-        counts = {name: record["tasks"][name]["samples"] for name in finished}
-        return {"state": "done" if len(finished) == len(TASK_SETS) else "pending", **counts}
+        finished = [g for g, digest in current.items() if record["plans"].get(g) == digest]
+        counts = {g: record["tasks"][g]["samples"] for g in finished if g in record["tasks"]}
+        done = bool(current) and len(finished) == len(current) == len(record["plans"])
+        return {"state": "done" if done else "pending", **counts}
 
 
 def _completion_path(layout: Layout) -> Path:
@@ -128,13 +129,11 @@ def _completion_path(layout: Layout) -> Path:
 
 
 def _plan_digests(layout: Layout) -> dict[str, str]:
-    """The plan digest of each task set whose plan file is there."""
-    digests = {}
-    for task in TASK_SETS:
-        plan = layout.shards_dir / f"{task.name}.plan.json"
-        if plan.is_file():
-            digests[task.name] = json.loads(plan.read_text())["digest"]
-    return digests
+    """The plan digest of every shard group (a task set, or a task set and a size bucket)."""
+    return {
+        plan.name.removesuffix(".plan.json"): json.loads(plan.read_text())["digest"]
+        for plan in sorted(layout.shards_dir.glob("*.plan.json"))
+    }
 
 
 STAGE = Shards()
