@@ -412,6 +412,10 @@ def test_a_run_whose_worker_is_killed_finishes_and_retry_failed_completes_it(tmp
     process = subprocess.Popen(
         command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
     )
+    render_chunks = out / "render" / "chunks"  # a render worker: its chunk records the death
+    deadline = time.time() + 300
+    while not render_chunks.is_dir() and time.time() < deadline:
+        time.sleep(0.02)
     victim = min(_wait_for_workers(process, 2))
     os.kill(victim, signal.SIGKILL)
     assert process.wait(300) == 0, process.stderr.read()

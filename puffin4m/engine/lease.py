@@ -113,8 +113,9 @@ def _leases_dir(out: Path) -> Path:
     return Path(out) / STATE_DIR / "leases"
 
 
-def live_leases(out: str | Path) -> list[Lease]:
-    """The leases of OUT whose holders still run (stale ones are not listed)."""
+def live_leases(out: str | Path, prune: bool = False) -> list[Lease]:
+    """The leases of OUT whose holders still run; with prune (the caller holds the lock), the
+    files of dead holders are removed (a killed run leaves its lease behind)."""
     folder = _leases_dir(Path(out))
     found = []
     for path in sorted(folder.glob("*.json")) if folder.is_dir() else []:
@@ -127,6 +128,8 @@ def live_leases(out: str | Path) -> list[Lease]:
         alive = _pid_alive(int(pid), start) if host == _HOST else age < LEASE_STALE_S
         if alive:
             found.append(lease)
+        elif prune:
+            path.unlink(missing_ok=True)
     return found
 
 
@@ -170,7 +173,9 @@ class OutputLock:
             raise OutputBusy(self._refusal()) from None
         self._handle = handle
         conflicting = [
-            lease for lease in live_leases(self.out) if not (self.shared and lease.mode == "shared")
+            lease
+            for lease in live_leases(self.out, prune=True)
+            if not (self.shared and lease.mode == "shared")
         ]
         if conflicting:  # a holder on another machine, where flock does not reach
             self._release()
