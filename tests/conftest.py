@@ -13,3 +13,25 @@ def shared_panoramas() -> Path:
     if not SHARED_PANORAMAS.is_dir():
         pytest.skip(f"{SHARED_PANORAMAS} is absent")
     return SHARED_PANORAMAS
+
+
+def run_on_synthetic_panoramas(tmp_path_factory, config_text: str, seeds: tuple[int, int]):
+    """OUT of a whole-pipeline run (one local worker) on a 512-wide synthetic room and
+    outdoor scene drawn with these seeds, under the given config text."""
+    from puffin4m import pipeline
+    from puffin4m.engine.config import load_config
+    from puffin4m.engine.executor import Executor
+    from puffin4m.engine.stage import Inputs
+    from puffin4m.imaging import synth
+    from puffin4m.imaging.panorama_io import write_image
+
+    panos = tmp_path_factory.mktemp("panoramas")
+    write_image(panos / "room.jpg", synth.to_srgb8(synth.room(512, seeds[0])))
+    write_image(panos / "outdoor.png", synth.to_srgb8(synth.outdoor(512, seeds[1])))
+    config_path = tmp_path_factory.mktemp("config") / "run.toml"
+    config_path.write_text(config_text)
+    out = tmp_path_factory.mktemp("out")
+    config = load_config(config_path)
+    ctx = pipeline.context(out, config, executor=Executor("local", 1), inputs=Inputs(panos))
+    pipeline.run(ctx)
+    return out

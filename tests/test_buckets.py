@@ -9,16 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import webdataset as wds
+from conftest import run_on_synthetic_panoramas
 
-from puffin4m import pipeline
 from puffin4m.engine.config import RenderConfig, load_config
-from puffin4m.engine.executor import Executor
-from puffin4m.engine.stage import Inputs
 from puffin4m.engine.tables import read_table
 from puffin4m.geometry.camera import focal_from_vfov
 from puffin4m.geometry.sampling import sample_cameras
-from puffin4m.imaging import synth
-from puffin4m.imaging.panorama_io import write_image
 from puffin4m.inspect.report import camera_section, gather, render_html
 from puffin4m.outputs.reader import camera_map_from_sample
 
@@ -75,18 +71,7 @@ def test_size_settings_are_validated():
 
 @pytest.fixture(scope="module")
 def bucketed_run(tmp_path_factory):
-    panos = tmp_path_factory.mktemp("panoramas")
-    write_image(panos / "room.jpg", synth.to_srgb8(synth.room(512, 6)))
-    write_image(panos / "outdoor.png", synth.to_srgb8(synth.outdoor(512, 7)))
-    config_path = tmp_path_factory.mktemp("config") / "buckets.toml"
-    config_path.write_text(CONFIG)
-    out = tmp_path_factory.mktemp("out")
-    pipeline.run(
-        pipeline.context(
-            out, load_config(config_path), executor=Executor("local", 1), inputs=Inputs(panos)
-        )
-    )
-    return out
+    return run_on_synthetic_panoramas(tmp_path_factory, CONFIG, (6, 7))
 
 
 def test_a_bucketed_run_reads_back_by_size(bucketed_run):

@@ -12,12 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import webdataset as wds
+from conftest import run_on_synthetic_panoramas
 
-from puffin4m import pipeline
 from puffin4m.engine.config import RenderConfig, load_config
 from puffin4m.engine.errors import ConfigError
-from puffin4m.engine.executor import Executor
-from puffin4m.engine.stage import Inputs
 from puffin4m.engine.tables import read_table
 from puffin4m.geometry.camera import corner_distortion, gravity_in_camera, k1_hat_limits, undistort
 from puffin4m.geometry.perspective_fields import camera_map, horizon_polylines, perspective_field
@@ -153,18 +151,7 @@ def test_puffins_parser_reads_the_camera_numbers_of_a_distorted_view():
 
 @pytest.fixture(scope="module")
 def distorted_run(tmp_path_factory):
-    panos = tmp_path_factory.mktemp("panoramas")
-    write_image(panos / "room.jpg", synth.to_srgb8(synth.room(512, 4)))
-    write_image(panos / "outdoor.png", synth.to_srgb8(synth.outdoor(512, 5)))
-    config_path = tmp_path_factory.mktemp("config") / "lens.toml"
-    config_path.write_text(CONFIG)
-    out = tmp_path_factory.mktemp("out")
-    pipeline.run(
-        pipeline.context(
-            out, load_config(config_path), executor=Executor("local", 1), inputs=Inputs(panos)
-        )
-    )
-    return out
+    return run_on_synthetic_panoramas(tmp_path_factory, CONFIG, (4, 5))
 
 
 def test_labels_carry_the_lens_and_its_terms(distorted_run):

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import webdataset as wds
+from conftest import run_on_synthetic_panoramas
 
 from puffin4m import pipeline
 from puffin4m.engine.config import RenderConfig, load_config
@@ -71,18 +72,7 @@ def test_relative_rotation_takes_the_current_view_into_the_previous_one():
 
 @pytest.fixture(scope="module")
 def trajectory_run(tmp_path_factory):
-    panos = tmp_path_factory.mktemp("panoramas")
-    write_image(panos / "room.jpg", synth.to_srgb8(synth.room(512, 8)))
-    write_image(panos / "outdoor.png", synth.to_srgb8(synth.outdoor(512, 9)))
-    config_path = tmp_path_factory.mktemp("config") / "sequences.toml"
-    config_path.write_text(CONFIG)
-    out = tmp_path_factory.mktemp("out")
-    pipeline.run(
-        pipeline.context(
-            out, load_config(config_path), executor=Executor("local", 1), inputs=Inputs(panos)
-        )
-    )
-    return out
+    return run_on_synthetic_panoramas(tmp_path_factory, CONFIG, (8, 9))
 
 
 def test_a_trajectory_sample_reads_back_with_every_view_and_its_relative_pose(trajectory_run):
