@@ -6,13 +6,17 @@ With `--shard I/N` only the per-panorama stages run, on their slice of chunks; t
 dataset-level merges and the shards follow in a run without --shard.
 
 Whatever writes OUT holds its lock (`engine.lease.OutputLock`): a run alone, `--shard` jobs
-together (they claim their chunks), so a second writer is refused with the holder's name.
+together (they claim their chunks), so a second writer is refused with the holder's name. A new
+holder first removes the temporaries that killed writers left in OUT's stage folders.
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 
+from puffin4m.engine.atomic import remove_temporaries
 from puffin4m.engine.config import PipelineConfig
 from puffin4m.engine.layout import Layout
 from puffin4m.engine.lease import OutputLock
@@ -27,8 +31,15 @@ def context(out: str | os.PathLike, config: PipelineConfig | None = None, **fiel
     return Context(Layout(out), config or PipelineConfig(), **fields)
 
 
-def _writing(ctx: Context) -> OutputLock:
-    return OutputLock(ctx.out, shared=ctx.shard is not None)
+# OUT/<stage>/<folder>: chunk folders and the shards' groups are listed, not entered
+_TEMPORARY_DEPTH = 2
+
+
+@contextmanager
+def _writing(ctx: Context) -> Iterator[None]:
+    with OutputLock(ctx.out, shared=ctx.shard is not None):
+        remove_temporaries(ctx.out, depth=_TEMPORARY_DEPTH)
+        yield
 
 
 def run(ctx: Context) -> dict[str, dict]:

@@ -1,4 +1,5 @@
-"""Shared fixtures: the optional real panoramas in ../shared/panoramas."""
+"""Shared fixtures and helpers: the optional real panoramas in ../shared/panoramas, whole-run
+helpers, and the byte comparison of output folders."""
 
 from pathlib import Path
 
@@ -35,3 +36,24 @@ def run_on_synthetic_panoramas(tmp_path_factory, config_text: str, seeds: tuple[
     ctx = pipeline.context(out, config, executor=Executor("local", 1), inputs=Inputs(panos))
     pipeline.run(ctx)
     return out
+
+
+def tree_bytes(folder: Path) -> dict[str, bytes]:
+    """Every file under a folder, by its relative path."""
+    return {
+        p.relative_to(folder).as_posix(): p.read_bytes()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
+
+
+def assert_same_tree(actual: Path, expected: Path) -> None:
+    """Both folders hold the same files with the same bytes; a failure names the paths that
+    are missing, extra or different (not the bytes)."""
+    got, want = tree_bytes(actual), tree_bytes(expected)
+    differences = sorted(
+        [f"missing {path}" for path in want.keys() - got.keys()]
+        + [f"extra {path}" for path in got.keys() - want.keys()]
+        + [f"different {path}" for path in want.keys() & got.keys() if got[path] != want[path]]
+    )
+    assert not differences, differences

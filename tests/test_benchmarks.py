@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import assert_same_tree
 from test_split import scene
 
 from puffin4m.benchmarks import build
@@ -71,14 +72,6 @@ def und(out, tmp_path_factory) -> Path:
 def read_csv(path: Path) -> list[dict]:
     with open(path, newline="") as handle:
         return list(csv.DictReader(handle))
-
-
-def files(folder: Path) -> dict[str, bytes]:
-    return {
-        p.relative_to(folder).as_posix(): p.read_bytes()
-        for p in sorted(folder.rglob("*"))
-        if p.is_file()
-    }
 
 
 def test_term_cells_cover_the_table_clipped_to_the_ranges():
@@ -155,7 +148,7 @@ def test_samples_are_balanced_over_scene_types(out, und):
 
 def test_building_twice_gives_identical_bytes(out, und, tmp_path):
     build.build(out, tmp_path / "again", "und", 130, CONFIG)
-    assert files(tmp_path / "again") == files(und)
+    assert_same_tree(tmp_path / "again", und)
     build.build(out, tmp_path / "other", "und", 130, dataclasses.replace(CONFIG, seed=6))
     assert read_csv(tmp_path / "other" / "cameras.csv") != read_csv(und / "cameras.csv")
 

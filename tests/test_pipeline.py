@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import webdataset as wds
+from conftest import assert_same_tree
 
 from puffin4m import pipeline
 from puffin4m.engine.config import load_config
@@ -81,12 +82,6 @@ def cli(*args, **kwargs):
         text=True,
         **kwargs,
     )
-
-
-def tree_bytes(folder: Path) -> dict[str, bytes]:
-    return {
-        str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()
-    }
 
 
 @pytest.fixture(scope="module")
@@ -159,7 +154,7 @@ def test_two_workers_give_the_same_bytes(tmp_path, pano_dir, config_path, refere
         tmp_path, load_config(config_path), executor=Executor("local", 2), inputs=Inputs(pano_dir)
     )
     pipeline.run(ctx)
-    assert tree_bytes(tmp_path) == tree_bytes(reference)
+    assert_same_tree(tmp_path, reference)
 
 
 def test_shard_jobs_then_merge_give_the_same_bytes(tmp_path, pano_dir, config_path, reference):
@@ -179,7 +174,7 @@ def test_shard_jobs_then_merge_give_the_same_bytes(tmp_path, pano_dir, config_pa
     assert not (tmp_path / "shards").exists()  # shard jobs leave the dataset-level steps
     result = cli("run", "--pano-dir", pano_dir, "--out", tmp_path, "--config", config_path)
     assert result.returncode == 0, result.stderr
-    assert tree_bytes(tmp_path) == tree_bytes(reference)
+    assert_same_tree(tmp_path, reference)
 
 
 def test_ray_executor_gives_the_same_bytes(tmp_path, pano_dir, config_path, reference):
@@ -199,7 +194,7 @@ def test_ray_executor_gives_the_same_bytes(tmp_path, pano_dir, config_path, refe
         timeout=600,
     )
     assert result.returncode == 0, result.stderr
-    assert tree_bytes(tmp_path) == tree_bytes(reference)
+    assert_same_tree(tmp_path, reference)
 
 
 def _free_port() -> int:
@@ -285,7 +280,7 @@ def test_an_existing_ray_cluster_gives_the_same_bytes(
         timeout=600,
     )
     assert result.returncode == 0, result.stderr[-3000:]
-    assert tree_bytes(tmp_path) == tree_bytes(reference)
+    assert_same_tree(tmp_path, reference)
     # the chunks ran in the cluster's own workers
     assert list(temp.glob("session_*/logs/worker-*.out"))
 
@@ -318,7 +313,7 @@ def test_killed_runs_resume_to_the_same_bytes(tmp_path, pano_dir, config_path, r
         process.wait()
     assert kills >= 1
     assert subprocess.run(command, capture_output=True).returncode == 0
-    assert tree_bytes(tmp_path) == tree_bytes(reference)
+    assert_same_tree(tmp_path, reference)
 
 
 def test_status_reports_done_failed_and_pending(tmp_path, pano_dir, config_path, reference):
@@ -351,7 +346,7 @@ def test_retry_failed_redoes_only_chunks_with_failures(tmp_path, pano_dir, confi
         pipeline.context(out, config, inputs=Inputs(pano_dir), retry_failed=True)
     )
     assert retried["render"]["chunks_run"] == len(failing)
-    assert tree_bytes(out) == tree_bytes(reference)
+    assert_same_tree(out, reference)
 
 
 def test_export_without_torch_stops_in_one_line_naming_the_extra(tmp_path, reference):

@@ -18,9 +18,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import assert_same_tree
 
+from puffin4m import pipeline
 from puffin4m.engine import lease, pool
 from puffin4m.engine.atomic import atomic_directory, remove_temporaries
+from puffin4m.engine.config import load_config
+from puffin4m.engine.stage import Inputs
 from puffin4m.engine.tables import read_table
 from puffin4m.imaging import synth
 from puffin4m.imaging.panorama_io import write_image
@@ -61,12 +65,6 @@ def one_error_line(result) -> str:
     return lines[0]
 
 
-def tree_bytes(folder: Path) -> dict[str, bytes]:
-    return {
-        str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()
-    }
-
-
 def write_panoramas(folder: Path, count: int = 6, width: int = 256) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     for seed in range(count):
@@ -102,7 +100,7 @@ def config_with(tmp_path: Path, text: str) -> Path:
     return path
 
 
-# ---- 1-4: results keyed by content and config ------------------------------------------------
+# ---- results keyed by content and config ------------------------------------------------
 
 
 def test_a_panorama_replaced_after_align_is_not_rendered_under_its_old_id(tmp_path, config_path):
@@ -131,8 +129,6 @@ def test_a_panorama_replaced_after_align_is_not_rendered_under_its_old_id(tmp_pa
 
 
 def test_a_file_unreadable_at_first_is_ingested_once_it_reads(tmp_path, monkeypatch, config_path):
-    from puffin4m.engine.config import load_config
-    from puffin4m.engine.stage import Inputs
     from puffin4m.pipeline import run_stage
     from puffin4m.stages import ingest
 
@@ -173,11 +169,11 @@ def test_a_mask_added_after_rendering_gives_what_a_fresh_run_gives(tmp_path, con
     write_image(panos / "pano_0.mask.png", mask)
     assert cli("run", "--pano-dir", panos, "--out", out, "--config", config_path).returncode == 0
     assert cli("run", "--pano-dir", panos, "--out", fresh, "--config", config_path).returncode == 0
-    assert tree_bytes(out / "render") == tree_bytes(fresh / "render")
-    assert tree_bytes(out / "shards") == tree_bytes(fresh / "shards")
+    assert_same_tree(out / "render", fresh / "render")
+    assert_same_tree(out / "shards", fresh / "shards")
 
 
-# ---- 5, 6, 15: the whole config validated before any stage runs ------------------------------
+# ---- the whole config validated before any stage runs ------------------------------
 
 
 @pytest.mark.parametrize(
@@ -225,7 +221,6 @@ def test_out_naming_a_file_and_shards_before_render_are_one_error_line(tmp_path,
 
 
 def test_a_valid_config_keeps_its_values(tmp_path):
-    from puffin4m.engine.config import load_config
 
     path = tmp_path / "ok.toml"
     path.write_text(
@@ -237,7 +232,7 @@ def test_a_valid_config_keeps_its_values(tmp_path):
     assert config.render.views_per_4k == 8.0 and config.tonemap.white == 4.0
 
 
-# ---- 7, 8: one writer per output folder; shard jobs never collide ----------------------------
+# ---- one writer per output folder; shard jobs never collide ----------------------------
 
 
 def test_a_live_writers_temporary_survives_another_runs_cleanup(tmp_path):
@@ -257,6 +252,27 @@ def test_a_dead_writers_temporary_is_cleaned(tmp_path):
     leftover.mkdir()
     remove_temporaries(tmp_path)
     assert not leftover.exists()
+
+
+def test_a_killed_runs_table_temporaries_are_gone_after_the_next_run(
+    tmp_path, pano_dir, config_path, reference
+):
+    out = tmp_path / "out"
+    shutil.copytree(reference, out)
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
+    ).stdout.strip()
+    token = lease.owner_token().rsplit("_", 2)[0] + f"_{dead}_0"
+    leftovers = [
+        out / "ingest" / f".panoramas.parquet.{token}.abcd1234.tmp",
+        out / "split" / f".split.parquet.{token}.abcd1234.tmp",
+        out / "render" / f".labels.parquet.{token}.abcd1234.tmp",
+    ]
+    for leftover in leftovers:
+        leftover.write_bytes(b"half a table")
+    ctx = pipeline.context(out, load_config(config_path), inputs=Inputs(pano_dir))
+    pipeline.run(ctx)
+    assert_same_tree(out, reference)
 
 
 def test_a_run_on_a_held_output_folder_refuses_naming_the_holder(tmp_path, pano_dir):
@@ -294,7 +310,7 @@ def test_two_runs_started_together_never_crash_and_give_one_runs_bytes(tmp_path,
     codes = sorted(run.wait(300) for run in runs)
     assert codes in ([0, 0], [0, 2]), [run.stderr.read()[-2000:] for run in runs]
     assert cli("run", "--pano-dir", panos, "--out", fresh, "--config", config_path).returncode == 0
-    assert tree_bytes(out / "shards") == tree_bytes(fresh / "shards")
+    assert_same_tree(out / "shards", fresh / "shards")
 
 
 def test_concurrent_shard_jobs_then_merge_give_one_runs_bytes(
@@ -326,10 +342,10 @@ def test_concurrent_shard_jobs_then_merge_give_one_runs_bytes(
     for job in jobs:
         assert job.wait(300) == 0, job.stderr.read()
     assert cli("run", "--pano-dir", pano_dir, "--out", out, "--config", config_path).returncode == 0
-    assert tree_bytes(out) == tree_bytes(reference)
+    assert_same_tree(out, reference)
 
 
-# ---- 9-11: failures stay with their chunk; workers die with the run --------------------------
+# ---- failures stay with their chunk; workers die with the run --------------------------
 
 
 def _kill_self_on_three(item: int) -> int:
@@ -424,7 +440,7 @@ def test_a_run_whose_worker_is_killed_finishes_and_retry_failed_completes_it(tmp
     assert subprocess.run(command + ["--retry-failed"], capture_output=True).returncode == 0
     assert "worker killed" not in cli("status", out, "--config", config_path).stdout
     assert cli("run", "--pano-dir", panos, "--out", fresh, "--config", config_path).returncode == 0
-    assert tree_bytes(out / "shards") == tree_bytes(fresh / "shards")
+    assert_same_tree(out / "shards", fresh / "shards")
 
 
 def test_workers_exit_when_the_main_process_is_killed(tmp_path, config_path):
@@ -512,7 +528,7 @@ def test_a_panorama_too_big_for_memory_fails_alone(tmp_path, config_path):
     assert "out of memory" in status["bomb.png"]["reason"]
 
 
-# ---- 12-14: one-line errors --------------------------------------------------------------------
+# ---- one-line errors --------------------------------------------------------------------
 
 
 def _mount(kind: str, target: Path, *options: str) -> None:
@@ -631,7 +647,7 @@ def test_a_refusing_endpoint_is_one_error_line_without_the_key(
         assert len(line) < 400
 
 
-# ---- 16-18: true status, every input entry listed, no noise ------------------------------------
+# ---- true status, every input entry listed, no noise ------------------------------------
 
 
 def test_status_says_shards_pending_until_every_task_set_is_written(

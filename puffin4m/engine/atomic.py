@@ -115,13 +115,19 @@ def atomic_directory(path: str | os.PathLike) -> Iterator[Path]:
         raise
 
 
-def remove_temporaries(folder: str | os.PathLike) -> None:
-    """Delete the leftovers of interrupted writes directly inside `folder` whose writers are
-    dead (a live writer's temporaries are its work in progress)."""
+def remove_temporaries(folder: str | os.PathLike, depth: int = 0) -> None:
+    """Delete the leftovers of interrupted writes inside `folder`, and inside its folders down
+    to `depth` levels, whose writers are dead (a live writer's temporaries are its work in
+    progress). Nothing inside a finished folder written whole is ever a temporary, so a
+    shallow depth covers a tree of such folders."""
     folder = Path(folder)
-    if folder.is_dir():
-        for entry in folder.iterdir():
-            if is_temporary(entry) and not owner_alive(temporary_owner(entry), folder):
-                shutil.rmtree(entry, ignore_errors=True) if entry.is_dir() else entry.unlink(
-                    missing_ok=True
-                )
+    if not folder.is_dir():
+        return
+    for entry in folder.iterdir():
+        if not is_temporary(entry):
+            if depth > 0 and entry.is_dir():
+                remove_temporaries(entry, depth - 1)
+        elif not owner_alive(temporary_owner(entry), folder):
+            shutil.rmtree(entry, ignore_errors=True) if entry.is_dir() else entry.unlink(
+                missing_ok=True
+            )
