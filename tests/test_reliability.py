@@ -784,6 +784,22 @@ def test_a_chunk_claimed_by_a_live_job_is_left_to_it(tmp_path):
     assert not (tmp_path / chunks.CLAIMS).exists()  # released, folder and all
 
 
+def test_a_killed_jobs_half_made_claim_is_cleaned(tmp_path):
+    from puffin4m.engine import chunks
+    from puffin4m.engine.executor import Executor
+
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
+    ).stdout.strip()
+    token = lease.owner_token().rsplit("_", 2)[0] + f"_{dead}_0"
+    (tmp_path / chunks.CLAIMS).mkdir()
+    (tmp_path / chunks.CLAIMS / f".a.{token}.abcd1234.tmp").write_text(token)
+    (tmp_path / chunks.CLAIMS / "b").write_text(token)
+    planned = chunks.plan([("a1",), ("b1",)], 1, pano_id=lambda item: item[0])
+    assert chunks.run_chunks(tmp_path, planned, lambda chunk: None, Executor(), "test") == 2
+    assert not (tmp_path / chunks.CLAIMS).exists()
+
+
 def test_every_config_key_has_a_rule():
     import dataclasses
 

@@ -28,7 +28,8 @@ class DiskFull(UserError, OSError):
     """A write failed for lack of space; str() names the file."""
 
 
-def _temporary_name(path: Path) -> Path:
+def temporary_name(path: Path) -> Path:
+    """A name beside `path` for writing it aside: hidden, owner-tagged, ending in .tmp."""
     return path.with_name(f".{path.name}.{owner_token()}.{secrets.token_hex(4)}.tmp")
 
 
@@ -81,7 +82,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary path to write; it becomes `path` when the block succeeds."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _temporary_name(path)
+    tmp = temporary_name(path)
     try:
         with _space_checked(path):
             yield tmp
@@ -101,7 +102,7 @@ def atomic_directory(path: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary folder to fill; it replaces `path` (and anything there) on success."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _temporary_name(path)
+    tmp = temporary_name(path)
     with _space_checked(path):
         tmp.mkdir()
     try:

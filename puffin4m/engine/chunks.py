@@ -24,7 +24,7 @@ from pathlib import Path
 import pyarrow as pa
 
 from puffin4m.engine import tables
-from puffin4m.engine.atomic import atomic_directory, remove_temporaries
+from puffin4m.engine.atomic import atomic_directory, remove_temporaries, temporary_name
 from puffin4m.engine.config import PipelineConfig
 from puffin4m.engine.errors import MissingInput
 from puffin4m.engine.executor import Executor
@@ -185,11 +185,12 @@ def merged_table(
 def _claim(folder: Path, chunk: Chunk) -> bool:
     """Take the chunk for this process unless a live one holds it (another --shard job). The
     claim file appears whole, by a hard link of a file holding this process's token, which
-    fails when the claim exists (also over NFS); a dead holder's claim is taken over."""
+    fails when the claim exists (also over NFS); a dead holder's claim is taken over. The file
+    linked from is a temporary, so a job killed before removing it leaves nothing that lasts."""
     claims, token = folder / CLAIMS, owner_token()
     path = claims / chunk.chunk_id
     for _ in range(3):
-        mine = claims / f".{chunk.chunk_id}.{token}"
+        mine = temporary_name(path)
         try:
             claims.mkdir(parents=True, exist_ok=True)
             mine.write_text(token)
@@ -239,6 +240,7 @@ def run_chunks(
     dies is recorded as failed with the reason. Returns how many ran."""
     folder.mkdir(parents=True, exist_ok=True)
     remove_temporaries(folder)
+    remove_temporaries(folder / CLAIMS)
     todo = [
         c
         for c in chunks
