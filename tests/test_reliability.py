@@ -288,6 +288,19 @@ def test_a_run_on_a_held_output_folder_refuses_naming_the_holder(tmp_path, pano_
     assert not list((out / ".puffin4m" / "leases").iterdir())
 
 
+def test_a_lease_half_written_by_a_killed_run_is_removed_by_the_next_holder(tmp_path):
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
+    ).stdout.strip()
+    token = lease.owner_token().rsplit("_", 2)[0] + f"_{dead}_0"
+    leases = tmp_path / ".puffin4m" / "leases"
+    leases.mkdir(parents=True)
+    (leases / f"{token}.json").write_text('{"host": "')
+    with lease.OutputLock(tmp_path):
+        pass
+    assert not list(leases.iterdir())
+
+
 def test_two_runs_started_together_never_crash_and_give_one_runs_bytes(tmp_path, config_path):
     panos = write_panoramas(tmp_path / "panos", count=4, width=1024)
     out, fresh = tmp_path / "out", tmp_path / "fresh"

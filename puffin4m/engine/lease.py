@@ -120,16 +120,19 @@ def live_leases(out: str | Path, prune: bool = False) -> list[Lease]:
     found = []
     for path in sorted(folder.glob("*.json")) if folder.is_dir() else []:
         try:
-            lease = Lease(**json.loads(path.read_text()))
+            host, pid, start = path.stem.rsplit("_", 2)
             age = time.time() - path.stat().st_mtime
-        except (OSError, ValueError, TypeError):
+            alive = _pid_alive(int(pid), start) if host == _HOST else age < LEASE_STALE_S
+        except (OSError, ValueError):
             continue
-        host, pid, start = lease.token.rsplit("_", 2)
-        alive = _pid_alive(int(pid), start) if host == _HOST else age < LEASE_STALE_S
-        if alive:
-            found.append(lease)
-        elif prune:
-            path.unlink(missing_ok=True)
+        if not alive:
+            if prune:  # a dead holder's lease, however much of it was written
+                path.unlink(missing_ok=True)
+            continue
+        try:
+            found.append(Lease(**json.loads(path.read_text())))
+        except (OSError, ValueError, TypeError):
+            continue  # being written by its holder
     return found
 
 
@@ -142,7 +145,7 @@ def check_writable(out: Path) -> None:
         target = target.parent
     if not target.is_dir():
         raise OutputNotWritable(f"{target} is a file, not a folder: --out must name a folder")
-    probe = target / f".{owner_token()}.probe"
+    probe = target / f".probe.{owner_token()}.0.tmp"  # a temporary, should the run be killed
     try:
         probe.write_bytes(b"")
         probe.unlink()
