@@ -18,8 +18,10 @@ from contextlib import contextmanager
 
 from puffin4m.engine.atomic import remove_temporaries
 from puffin4m.engine.config import PipelineConfig
+from puffin4m.engine.errors import BadArguments
 from puffin4m.engine.layout import Layout
 from puffin4m.engine.lease import OutputLock
+from puffin4m.engine.mirror import mirrored, publish
 from puffin4m.engine.stage import Context, format_status, run_stages, stage_status
 from puffin4m.stages import STAGES
 
@@ -37,6 +39,11 @@ _TEMPORARY_DEPTH = 2
 
 @contextmanager
 def _writing(ctx: Context) -> Iterator[None]:
+    if ctx.shard is not None and mirrored(ctx.out) is not None:
+        raise BadArguments(
+            "--shard jobs need an OUT on a file system they share; on an object store, "
+            "run without --shard (with --executor ray for many machines)"
+        )
     with OutputLock(ctx.out, shared=ctx.shard is not None):
         remove_temporaries(ctx.out, depth=_TEMPORARY_DEPTH)
         yield
@@ -51,7 +58,9 @@ def run(ctx: Context) -> dict[str, dict]:
 def run_one(name: str, ctx: Context) -> dict:
     """One stage by name, holding OUT's lock."""
     with _writing(ctx):
-        return STAGES[name].run(ctx)
+        summary = STAGES[name].run(ctx)
+        publish(ctx.out, name)
+        return summary
 
 
 def status(ctx: Context) -> dict[str, dict]:

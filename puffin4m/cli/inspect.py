@@ -10,7 +10,7 @@ from pathlib import Path
 import click
 
 from puffin4m.cli.app import main
-from puffin4m.cli.options import config_option, resolve_out
+from puffin4m.cli.options import config_option, resolve_out, staged, work_dir_option
 from puffin4m.engine.errors import MissingInput
 
 sheet_count_option = click.option(
@@ -27,18 +27,19 @@ sheet_seed_option = click.option(
 
 
 def _out_and_file(
-    argument: Path | None, out: Path | None, file: Path | None
-) -> tuple[Path, Path | None]:
-    """The output folder and the file to write. `OUT --out FILE` (OUT as the argument) names
-    the file with --out; otherwise --out is the output folder."""
+    argument: str | None, out: str | None, file: Path | None
+) -> tuple[str | Path | None, Path | None]:
+    """The output folder (a path or a URL) and the file to write. `OUT --out FILE` (OUT as the
+    argument) names the file with --out; otherwise --out is the output folder."""
     if argument is not None and out is not None and file is None and out != argument:
-        out, file = argument, out
+        out, file = argument, Path(out)
     return resolve_out(out, argument, required=True, exists=True), file
 
 
 @main.command()
-@click.argument("out_argument", required=False, type=click.Path(path_type=Path))
-@click.option("--out", type=click.Path(path_type=Path), help="Output folder (OUT).")
+@click.argument("out_argument", required=False)
+@click.option("--out", help="Output folder (OUT): a path or a URL (s3://...).")
+@work_dir_option
 @click.option(
     "--sheet",
     type=click.Path(dir_okay=False, path_type=Path),
@@ -50,15 +51,16 @@ def _out_and_file(
 )
 @sheet_count_option
 @sheet_seed_option
-def preview(out_argument, out, sheet, config, count, seed):
+def preview(out_argument, out, work_dir, sheet, config, count, seed):
     """Contact sheets of random views, each with its horizon, vertical vanishing point, terms
     and camera map drawn from its labels; cross-view pairs and photography groups too."""
     from puffin4m.inspect.preview import write_sheets
 
-    out, sheet = _out_and_file(out_argument, out, sheet)
-    written = write_sheets(
-        out, sheet or out / "report" / "sheet.jpg", count, seed, config.render.vocabulary
-    )
+    given, sheet = _out_and_file(out_argument, out, sheet)
+    with staged(given, work_dir, write=True) as out:
+        written = write_sheets(
+            out, sheet or out / "report" / "sheet.jpg", count, seed, config.render.vocabulary
+        )
     if not written:
         raise MissingInput(f"nothing to preview in {out}: no rendered views yet")
     for path in written:
@@ -66,8 +68,9 @@ def preview(out_argument, out, sheet, config, count, seed):
 
 
 @main.command()
-@click.argument("out_argument", required=False, type=click.Path(path_type=Path))
-@click.option("--out", type=click.Path(path_type=Path), help="Output folder (OUT).")
+@click.argument("out_argument", required=False)
+@click.option("--out", help="Output folder (OUT): a path or a URL (s3://...).")
+@work_dir_option
 @click.option(
     "--html",
     type=click.Path(dir_okay=False, path_type=Path),
@@ -76,10 +79,12 @@ def preview(out_argument, out, sheet, config, count, seed):
 @config_option("Pipeline config (TOML) the run used: its sampling ranges are drawn.")
 @sheet_count_option
 @sheet_seed_option
-def report(out_argument, out, html, config, count, seed):
+def report(out_argument, out, work_dir, html, config, count, seed):
     """One self-contained HTML page: stages, failures, camera distributions, term cells,
     upsampling, alignment, captions and contact sheets (loads with no network access)."""
     from puffin4m.inspect.report import write_report
 
-    out, html = _out_and_file(out_argument, out, html)
-    click.echo(write_report(out, html or out / "report" / "report.html", config, count, seed))
+    given, html = _out_and_file(out_argument, out, html)
+    with staged(given, work_dir, write=True) as out:
+        page = write_report(out, html or out / "report" / "report.html", config, count, seed)
+    click.echo(page)

@@ -1,8 +1,9 @@
 """Options shared by the commands, each declared once.
 
 Every option decorator here replaces its raw values by what the command needs: `config` (a
-loaded, validated `PipelineConfig`), `out` (the output folder), `executor`, `shard`,
-`answers` (an `AnswerSource`), angles in radians.
+loaded, validated `PipelineConfig`), `out` (the output folder: for an OUT on an object store,
+its local staging folder, published when the command ends), `executor`, `shard`, `answers`
+(an `AnswerSource`), angles in radians.
 """
 
 from __future__ import annotations
@@ -11,11 +12,13 @@ import dataclasses
 import functools
 import math
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import click
 
+from puffin4m.engine import mirror, storage
 from puffin4m.engine.chunks import parse_shard
 from puffin4m.engine.config import PipelineConfig, load_config
 from puffin4m.engine.errors import BadArguments
@@ -56,19 +59,53 @@ def config_option(help: str = "Pipeline config (TOML), e.g. pipelines/puffin4m.t
     return decorate
 
 
-def out_folder(required: bool = True, exists: bool = False) -> Callable:
+work_dir_option = click.option(
+    "--work-dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    envvar="PUFFIN4M_WORK_DIR",
+    help="Local staging folder of an OUT on an object store "
+    "(default: one per URL under ~/.cache/puffin4m/staging).",
+)
+
+
+@contextmanager
+def staged(out: str | Path | None, work_dir: Path | None, write: bool) -> Iterator:
+    """The local folder a command works in: OUT itself on disk; for an OUT on an object store
+    its staging folder, up to date with the store (and, with write, holding its lease and
+    published when the command ends)."""
+    if out is None or not storage.is_url(out):
+        yield out
+        return
+    with mirror.opened(str(out), work_dir, write) as folder:
+        yield folder
+
+
+@contextmanager
+def destination(dest: str | Path) -> Iterator[Path]:
+    """The local folder a command writes DEST in: DEST on disk, or a temporary folder
+    published to DEST on an object store when the command ends."""
+    if not storage.is_url(dest):
+        yield storage.local_path(dest)
+        return
+    with mirror.destination(str(dest)) as folder:
+        yield folder
+
+
+def out_folder(required: bool = True, exists: bool = False, writes: bool = True) -> Callable:
     """The output folder: `--out OUT`, or OUT as the first argument (the same folder either
-    way); passes `out` (None when neither is given and it is not required)."""
+    way; a path or an fsspec URL); passes `out` (None when neither is given and it is not
+    required), the local staging folder for a URL."""
 
     def decorate(command):
         @functools.wraps(command)
-        def wrapper(*args, out, out_argument, **kwargs):
-            return command(*args, out=resolve_out(out, out_argument, required, exists), **kwargs)
+        def wrapper(*args, out, out_argument, work_dir, **kwargs):
+            given = resolve_out(out, out_argument, required, exists)
+            with staged(given, work_dir, writes) as folder:
+                return command(*args, out=folder, **kwargs)
 
-        wrapper = click.argument("out_argument", required=False, type=click.Path(path_type=Path))(
-            wrapper
-        )
-        return click.option("--out", type=click.Path(path_type=Path), help="Output folder (OUT).")(
+        wrapper = click.argument("out_argument", required=False)(wrapper)
+        wrapper = work_dir_option(wrapper)
+        return click.option("--out", help="Output folder (OUT): a path or a URL (s3://...).")(
             wrapper
         )
 
@@ -76,8 +113,11 @@ def out_folder(required: bool = True, exists: bool = False) -> Callable:
 
 
 def resolve_out(
-    option: Path | None, argument: Path | None, required: bool, exists: bool
-) -> Path | None:
+    option: str | Path | None, argument: str | Path | None, required: bool, exists: bool
+) -> str | Path | None:
+    """The output folder given (a URL as given, a path as a Path), checked."""
+    option = None if option is None else storage.location(option)
+    argument = None if argument is None else storage.location(argument)
     if option is not None and argument is not None and option != argument:
         raise BadArguments(f"two output folders given: {argument} and --out {option}")
     out = option or argument
@@ -85,6 +125,8 @@ def resolve_out(
         if required:
             raise BadArguments("give the output folder: --out OUT")
         return None
+    if isinstance(out, str):
+        return out
     if out.exists() and not out.is_dir():
         raise BadArguments(f"--out {out} is a file, not a folder")
     if exists and not out.is_dir():
@@ -94,10 +136,11 @@ def resolve_out(
 
 def out_and_dest(command):
     """The output folder and a destination folder: `--out OUT --dest DEST`, or `OUT DEST` as
-    arguments; passes `out` (an existing folder) and `dest`."""
+    arguments (paths or URLs); passes `out` (an existing folder) and `dest` (local folders:
+    the staging folder of an OUT on a store, a temporary one published to a DEST on a store)."""
 
     @functools.wraps(command)
-    def wrapper(*args, paths, out, dest, **kwargs):
+    def wrapper(*args, paths, out, dest, work_dir, **kwargs):
         given = list(paths)
         if out is None and given:
             out = given.pop(0)
@@ -106,15 +149,32 @@ def out_and_dest(command):
         if given or out is None or dest is None:
             raise BadArguments("give the output folder and the destination: --out OUT --dest DEST")
         out = resolve_out(out, None, required=True, exists=True)
-        return command(*args, out=out, dest=dest, **kwargs)
+        with staged(out, work_dir, write=False) as folder, destination(dest) as target:
+            return command(*args, out=folder, dest=target, **kwargs)
 
     return apply(
-        click.argument("paths", nargs=-1, type=click.Path(path_type=Path)),
-        click.option("--out", type=click.Path(path_type=Path), help="Output folder (OUT)."),
-        click.option(
-            "--dest", type=click.Path(file_okay=False, path_type=Path), help="Folder to write."
-        ),
+        click.argument("paths", nargs=-1),
+        click.option("--out", help="Output folder (OUT): a path or a URL (s3://...)."),
+        click.option("--dest", help="Folder to write: a path or a URL."),
+        work_dir_option,
     )(wrapper)
+
+
+def _input_folder(ctx, param, value):
+    """A folder that exists, or a URL (listed when used)."""
+    if value is None or storage.is_url(value):
+        return None if value is None else storage.location(value)
+    folder = storage.local_path(value)
+    if not folder.is_dir():
+        raise click.BadParameter(f"{folder} is not a folder")
+    return folder
+
+
+pano_dir_option = click.option(
+    "--pano-dir",
+    callback=_input_folder,
+    help="Folder of panoramas (searched recursively): a path or a URL (s3://...).",
+)
 
 
 def executor_options(command):

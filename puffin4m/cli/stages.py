@@ -19,10 +19,13 @@ from puffin4m.cli.options import (
     executor_options,
     out_and_dest,
     out_folder,
+    pano_dir_option,
     resolve_out,
     retry_failed_option,
     shard_option,
+    staged,
     with_section,
+    work_dir_option,
 )
 from puffin4m.engine.errors import BadArguments, MissingInput, UserError
 from puffin4m.engine.stage import Inputs, format_status
@@ -34,11 +37,6 @@ from puffin4m.outputs import WRITERS
 from puffin4m.stages import render as render_stage
 from puffin4m.stages import shards as shards_stage
 
-pano_dir_option = click.option(
-    "--pano-dir",
-    type=click.Path(exists=True, file_okay=False, path_type=Path),
-    help="Folder of panoramas (searched recursively).",
-)
 dataset_options = apply(config_option(), executor_options)
 
 
@@ -111,7 +109,7 @@ def run(pano_dir, out, config, executor, shard, retry_failed, answers, source, l
 
 
 @main.command()
-@out_folder(exists=True)
+@out_folder(exists=True, writes=False)
 @config_option()
 def status(out, config):
     """Per stage: done, failed (reasons counted) and pending."""
@@ -193,8 +191,9 @@ def align(pano, pano_dir, out, config, executor, shard, write_aligned):
 @main.command()
 @pano_dir_option
 @click.option(
-    "--out", type=click.Path(path_type=Path), help="Output folder, or with --pano the image file."
+    "--out", help="Output folder (a path or a URL), or with --pano the image file (a path)."
 )
+@work_dir_option
 @dataset_options
 @shard_option
 @retry_failed_option
@@ -206,7 +205,19 @@ def align(pano, pano_dir, out, config, executor, shard, write_aligned):
 @angle_options("roll", "pitch", "vfov", "yaw")
 @click.option("--size", default="512x512", show_default=True, help="Single view size WxH.")
 def render(
-    pano_dir, out, config, executor, shard, retry_failed, pano, roll, pitch, vfov, yaw, size
+    pano_dir,
+    out,
+    work_dir,
+    config,
+    executor,
+    shard,
+    retry_failed,
+    pano,
+    roll,
+    pitch,
+    vfov,
+    yaw,
+    size,
 ):
     """Render perspective crops with exact camera labels.
 
@@ -215,23 +226,24 @@ def render(
     (format from its extension).
     """
     if pano is None:
-        out = resolve_out(out, None, required=True, exists=False)
-        ctx = pipeline.context(
-            out,
-            config,
-            executor=executor,
-            shard=shard,
-            retry_failed=retry_failed,
-            inputs=Inputs(pano_dir),
-        )
-        _ingest_if_asked(ctx)
-        echo_json(pipeline.run_one("render", ctx))
+        with staged(resolve_out(out, None, required=True, exists=False), work_dir, True) as folder:
+            ctx = pipeline.context(
+                folder,
+                config,
+                executor=executor,
+                shard=shard,
+                retry_failed=retry_failed,
+                inputs=Inputs(pano_dir),
+            )
+            _ingest_if_asked(ctx)
+            echo_json(pipeline.run_one("render", ctx))
         return
     if pano_dir is not None:
         raise BadArguments("give --pano-dir (a dataset) or --pano (one view), not both")
     if None in (roll, pitch, vfov) or out is None:
         raise BadArguments("a single view needs --roll, --pitch, --vfov and --out FILE")
     width, height = _size(size)
+    out = Path(out)
     try:
         panorama = read_panorama(pano, config.limits, config.tonemap)
     except PanoramaError as error:

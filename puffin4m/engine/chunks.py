@@ -30,6 +30,7 @@ from puffin4m.engine.errors import MissingInput
 from puffin4m.engine.executor import Executor
 from puffin4m.engine.layout import Layout
 from puffin4m.engine.lease import owner_alive, owner_token
+from puffin4m.engine.mirror import publish_chunk
 
 MANIFEST = "manifest.json"
 CLAIMS = ".claims"
@@ -131,6 +132,7 @@ def write_failed(folder: Path, chunk: Chunk, reason: str) -> None:
         return
     with atomic_directory(folder / chunk.chunk_id) as tmp:
         (tmp / MANIFEST).write_text(json.dumps({**_manifest(chunk), "failed": reason}, indent=1))
+    publish_chunk(folder / chunk.chunk_id)
 
 
 def chunk_folders(folder: Path) -> list[Path]:
@@ -142,10 +144,11 @@ def chunk_folders(folder: Path) -> list[Path]:
 
 def write_chunk(folder: Path, chunk: Chunk, fill: Callable[[Path], None]) -> None:
     """fill(tmp) writes the chunk's outputs into a temporary folder, which then replaces
-    folder/<chunk_id> whole, manifest included."""
+    folder/<chunk_id> whole, manifest included (and is published, when OUT is on a store)."""
     with atomic_directory(folder / chunk.chunk_id) as tmp:
         fill(tmp)
         (tmp / MANIFEST).write_text(json.dumps(_manifest(chunk), indent=1))
+    publish_chunk(folder / chunk.chunk_id)
 
 
 def merged_table(

@@ -12,7 +12,13 @@ from types import ModuleType
 
 from puffin4m.engine.errors import MissingExtra
 
-EXTRAS = {"ray": "ray", "aiohttp": "vlm", "matplotlib": "plots", "torch": "puffin"}
+EXTRAS = {
+    "ray": "ray",
+    "aiohttp": "vlm",
+    "matplotlib": "plots",
+    "torch": "puffin",
+    "s3fs": "s3",
+}
 """Each optional top-level module -> the extra that installs it."""
 
 

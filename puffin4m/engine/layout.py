@@ -26,7 +26,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from puffin4m.engine import tables
+from puffin4m.engine import storage, tables
 from puffin4m.engine.errors import MissingInput
 
 GUIDANCE_COLUMNS = (
@@ -52,10 +52,12 @@ GUIDANCE_COLUMNS = (
 )
 
 
-def file_signature(path: Path) -> tuple[int, int, int, int]:
+def file_signature(path: str | Path) -> tuple[int, int, int, int]:
     """(size, mtime_ns, inode, ctime_ns): the cheap check; any change means the bytes may have
-    changed, and the file is hashed again."""
-    stat = path.stat()
+    changed, and the file is hashed again. On an object store, `storage.signature`."""
+    if storage.is_url(path):
+        return storage.signature(str(path))
+    stat = Path(path).stat()
     return stat.st_size, stat.st_mtime_ns, stat.st_ino, stat.st_ctime_ns
 
 
@@ -73,7 +75,7 @@ class PanoramaFile:
     def changed(self) -> str | None:
         """Why the file is no longer what ingest saw, None when it is."""
         try:
-            now = file_signature(Path(self.path))
+            now = file_signature(self.path)
         except OSError as error:
             return f"changed since ingest ({error.strerror}); run ingest again"
         if self.signature and now != tuple(self.signature):

@@ -8,6 +8,9 @@ LEASE_RENEW_S, so a refusal can name the holder and so that holders on other mac
 shared file system, where the OS lock may not reach, are seen too: a lease of another host is
 live until it goes unrenewed for LEASE_STALE_S.
 
+On an object store, where there are no file locks, `StoreLease` keeps one writer per OUT with
+a lease object created by a conditional write.
+
 `owner_token()` names this process in temporaries (host, pid and the pid's start time, so a
 reused pid is not taken for the old owner); `owner_alive(token, out)` tells whether it runs.
 """
@@ -221,3 +224,88 @@ class OutputLock:
         if self._lease_path is not None:
             self._lease_path.unlink(missing_ok=True)
         self._release()
+
+
+class StoreLease:
+    """One writer per OUT on an object store, which has no file locks: the lease object
+    OUT/.puffin4m/lease (host, pid, start time, command, expiry), created with a conditional
+    write (S3: If-None-Match) so that of two writers starting together one wins, and renewed
+    every LEASE_RENEW_S. A lease whose holder is dead (its pid, on this host) or unrenewed for
+    LEASE_STALE_S (another host) is taken over, by a write conditional on the lease read."""
+
+    KEY = f"{STATE_DIR}/lease"
+
+    def __init__(self, store, command: str | None = None):
+        self.store = store
+        self.command = command or " ".join(["puffin4m", *sys.argv[1:]])
+        self.started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+        self._held: bytes | None = None
+        self._stop = threading.Event()
+
+    def _body(self) -> bytes:
+        token = owner_token()
+        return json.dumps(
+            {
+                "host": _HOST,
+                "pid": os.getpid(),
+                "started": self.started,
+                "mode": "exclusive",
+                "command": self.command,
+                "token": token,
+                "expires": time.time() + LEASE_STALE_S,
+            }
+        ).encode()
+
+    def __enter__(self) -> StoreLease:
+        for _ in range(5):
+            body = self._body()
+            if self.store.create(self.KEY, body):
+                break
+            held = self.store.read(self.KEY)
+            if held is None:
+                continue  # released meanwhile
+            holder = _stored_lease(held)
+            if holder is not None and _stored_lease_live(holder):
+                lease = Lease(**{k: v for k, v in holder.items() if k != "expires"})
+                raise OutputBusy(
+                    f"{self.store.url} is in use by {lease.describe()}; "
+                    "wait for it to finish or stop it"
+                )
+            if self.store.replace_if(self.KEY, body, held):
+                break
+        else:
+            raise OutputBusy(f"{self.store.url}: its lease keeps changing hands; try again")
+        self._held = body
+        threading.Thread(target=self._renew, daemon=True).start()
+        return self
+
+    def _renew(self) -> None:
+        while not self._stop.wait(LEASE_RENEW_S):
+            body = self._body()
+            try:
+                if self._held is not None and self.store.replace_if(self.KEY, body, self._held):
+                    self._held = body
+            except OSError:
+                pass  # the store is unreachable for now: the next renewal tries again
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        if self._held is not None and self.store.read(self.KEY) == self._held:
+            self.store.remove(self.KEY)
+
+
+def _stored_lease(data: bytes) -> dict | None:
+    try:
+        lease = json.loads(data)
+        Lease(**{k: v for k, v in lease.items() if k != "expires"})
+        float(lease["expires"])
+    except (ValueError, TypeError, KeyError):
+        return None  # not a lease this tool wrote: taken over
+    return lease
+
+
+def _stored_lease_live(lease: dict) -> bool:
+    host, pid, start = lease["token"].rsplit("_", 2)
+    if host == _HOST:
+        return _pid_alive(int(pid), start)
+    return time.time() < float(lease["expires"])

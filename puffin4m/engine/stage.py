@@ -20,13 +20,14 @@ from puffin4m.engine import chunks, tables
 from puffin4m.engine.config import PipelineConfig
 from puffin4m.engine.executor import Executor
 from puffin4m.engine.layout import Layout
+from puffin4m.engine.mirror import publish
 
 
 @dataclass(frozen=True)
 class Inputs:
     """Where the panoramas come from, and what the ingest stage records about them."""
 
-    pano_dir: Path | None = None
+    pano_dir: str | Path | None = None  # a folder, or a URL on an object store
     source: str | None = None
     license: str | None = None
     meta: Path | None = None
@@ -103,11 +104,13 @@ class Stage(ABC):
 
 def run_stages(stages: Mapping[str, Stage], ctx: Context) -> dict[str, dict]:
     """Every enabled stage in order; with `--shard` only those of shard jobs, the
-    dataset-level stages following in a run without `--shard`."""
+    dataset-level stages following in a run without `--shard`. Each stage's folder is
+    published when it is done, when OUT is on a store."""
     summary = {}
     for name, stage in stages.items():
         if stage.enabled(ctx) and (ctx.shard is None or stage.in_shard_jobs):
             summary[name] = stage.run(ctx)
+            publish(ctx.out, name)
     return summary
 
 

@@ -35,6 +35,7 @@ import cv2
 import numpy as np
 import OpenImageIO as oiio
 
+from puffin4m.engine import storage
 from puffin4m.engine.atomic import atomic_path
 from puffin4m.engine.config import PanoramaLimits, ToneMap
 from puffin4m.geometry.camera import equirect_row_latitude
@@ -152,22 +153,29 @@ class Panorama:
     info: PanoramaInfo
 
 
-def find_panoramas(directory: str | os.PathLike) -> list[Path]:
+def find_panoramas(directory: str | os.PathLike) -> list[str | Path]:
     """All image files under directory (recursive, sorted), leaving out `*.mask.png` masks."""
     files, _ = find_entries(directory)
     return files
 
 
-def find_entries(directory: str | os.PathLike) -> tuple[list[Path], list[tuple[Path, str]]]:
+def find_entries(
+    directory: str | os.PathLike,
+) -> tuple[list[str | Path], list[tuple[Path, str]]]:
     """(image files, [(entry, why it is not one)]) under directory, recursive and sorted: every
     entry named like an image that is not a regular file (a dangling or looping symbolic link,
-    a FIFO, socket or device, a directory) is listed with its reason, never skipped silently."""
-    root = Path(directory)
+    a FIFO, socket or device, a directory) is listed with its reason, never skipped silently.
+    Under a URL on an object store, every object named like an image (as URLs)."""
+    if storage.is_url(directory):
+        urls = storage.list_files(str(directory))
+        return [u for u in urls if _named_like_image(u) and not _is_mask(u)], []
+    root = storage.local_path(directory)
     if not root.is_dir():
         raise NotADirectoryError(f"{root}: not a directory")
-    files, others = [], []
+    files: list[str | Path] = []
+    others = []
     for path in sorted(root.rglob("*")):
-        if path.suffix.lower() not in _IMAGE_EXTENSIONS or _is_mask(path):
+        if not _named_like_image(path) or _is_mask(path):
             continue
         problem = _entry_problem(path)
         if problem is None:
@@ -200,20 +208,24 @@ def _entry_problem(path: Path) -> str | None:
     return f"not a regular file ({kind})"
 
 
-def mask_path_for(path: str | os.PathLike) -> Path:
+def _named_like_image(path: str | Path) -> bool:
+    return os.path.splitext(storage.base_name(path))[1].lower() in _IMAGE_EXTENSIONS
+
+
+def mask_path_for(path: str | os.PathLike) -> str | Path:
     """Where the optional validity mask of a panorama lives: "<stem>.mask.png" beside it."""
-    path = Path(path)
-    return path.with_name(path.stem + _MASK_SUFFIX)
+    stem = os.path.splitext(storage.base_name(path))[0]
+    return storage.sibling(path, stem + _MASK_SUFFIX)
 
 
-def _is_mask(path: Path) -> bool:
+def _is_mask(path: str | Path) -> bool:
     """Whether path is a validity mask (named as mask_path_for names them), not a panorama."""
-    return path.name.lower().endswith(_MASK_SUFFIX)
+    return storage.base_name(path).lower().endswith(_MASK_SUFFIX)
 
 
 def probe(path: str | os.PathLike, limits: PanoramaLimits = PanoramaLimits()) -> PanoramaInfo:
     """Read and validate the header only; raises PanoramaError saying what is wrong."""
-    path = Path(path)
+    path = storage.location(path)
     with _open(path) as inp:
         return _checked_info(path, inp, limits)
 
@@ -232,7 +244,7 @@ def read_panorama(
     the same array; tone mapping works in row blocks. Running out of memory is this panorama's
     failure (PanoramaError "out of memory decoding WxH"), not the run's.
     """
-    path = Path(path)
+    path = storage.location(path)
     with _open(path) as inp:
         info = _checked_info(path, inp, limits)
         needed, available = _decode_bytes(info), memory_available()
@@ -289,7 +301,9 @@ def memory_available() -> int:
     return max(0, min(limits)) if limits else 1 << 62
 
 
-def _decoded(path: Path, inp: oiio.ImageInput, info: PanoramaInfo, tonemap: ToneMap) -> Panorama:
+def _decoded(
+    path: str | Path, inp: oiio.ImageInput, info: PanoramaInfo, tonemap: ToneMap
+) -> Panorama:
     """The panorama of an open, checked file (read_panorama's work)."""
     valid = _read_mask(path, info)  # before the big decode: a bad mask fails fast
     pixel_type = ("half" if info.bit_depth == 16 else "float") if info.is_float else "uint8"
@@ -313,7 +327,7 @@ def _decoded(path: Path, inp: oiio.ImageInput, info: PanoramaInfo, tonemap: Tone
 def read_linear(path: str | os.PathLike, limits: PanoramaLimits = PanoramaLimits()) -> np.ndarray:
     """The colour of a float panorama as stored, (H, W, 3) float32 linear, before tone mapping
     (its data window placed in the display window, zeros elsewhere)."""
-    path = Path(path)
+    path = storage.location(path)
     with _open(path) as inp:
         info = _checked_info(path, inp, limits)
         if not info.is_float:
@@ -326,24 +340,35 @@ def read_linear(path: str | os.PathLike, limits: PanoramaLimits = PanoramaLimits
 
 
 @contextmanager
-def _open(path: Path) -> Iterator[oiio.ImageInput]:
-    """An open OIIO reader for path (colour as stored, not premultiplied), closed afterwards."""
-    if not path.is_file():
-        raise PanoramaError(path, "no such file" if not path.exists() else "not a regular file")
-    if path.stat().st_size == 0:
+def _open(path: str | Path) -> Iterator[oiio.ImageInput]:
+    """An open OIIO reader for path (colour as stored, not premultiplied), closed afterwards;
+    a file on an object store is read from a local temporary copy."""
+    if storage.is_url(path):
+        if not storage.exists(path):
+            raise PanoramaError(path, "no such file")
+    elif not Path(path).is_file():
+        raise PanoramaError(
+            path, "no such file" if not Path(path).exists() else "not a regular file"
+        )
+    if storage.size(path) == 0:
         raise PanoramaError(path, "empty file")
     config = oiio.ImageSpec()
     config.attribute("oiio:UnassociatedAlpha", 1)
-    inp = oiio.ImageInput.open(str(path), config)
-    if inp is None:
-        raise PanoramaError(path, f"not a readable image ({_one_line(oiio.geterror())})")
-    try:
-        yield inp
-    finally:
-        inp.close()
+    with storage.local_copy(path) as local:
+        named = lambda text: text.replace(str(local), str(path))  # errors name the file given
+        inp = oiio.ImageInput.open(str(local), config)
+        if inp is None:
+            error = named(_one_line(oiio.geterror()))
+            raise PanoramaError(path, f"not a readable image ({error})")
+        try:
+            yield inp
+        except PanoramaError as error:
+            raise PanoramaError(error.path, named(error.reason)) from None
+        finally:
+            inp.close()
 
 
-def _checked_info(path: Path, inp: oiio.ImageInput, limits: PanoramaLimits) -> PanoramaInfo:
+def _checked_info(path: str | Path, inp: oiio.ImageInput, limits: PanoramaLimits) -> PanoramaInfo:
     """PanoramaInfo from the open file's header, or PanoramaError if it breaks the limits."""
     spec = inp.spec()
     data = (spec.x - spec.full_x, spec.y - spec.full_y, spec.width, spec.height)
@@ -414,7 +439,7 @@ def _channel_problem(spec: oiio.ImageSpec) -> str | None:
     return f"unsupported channels {','.join(spec.channelnames)}; expected Y, YA, RGB or RGBA"
 
 
-def _decode(inp: oiio.ImageInput, path: Path, nchannels: int, pixel_type: str) -> np.ndarray:
+def _decode(inp: oiio.ImageInput, path: str | Path, nchannels: int, pixel_type: str) -> np.ndarray:
     """The first nchannels of subimage 0 as (H, W, C) pixel_type; raises on any reader error."""
     pixels = inp.read_image(0, 0, 0, nchannels, pixel_type)
     error = inp.geterror()  # set (with pixels still returned) e.g. for a truncated JPEG
@@ -428,10 +453,10 @@ def _one_line(oiio_error: str) -> str:
     return "; ".join(line for line in oiio_error.splitlines() if line.strip()) or "no details"
 
 
-def _read_mask(path: Path, info: PanoramaInfo) -> np.ndarray | None:
+def _read_mask(path: str | Path, info: PanoramaInfo) -> np.ndarray | None:
     """(H, W) bool from the mask file's first channel (nonzero = valid), None without a mask."""
     mask = mask_path_for(path)
-    if not mask.exists():
+    if not storage.exists(mask):
         return None
     try:
         with _open(mask) as inp:
@@ -617,7 +642,7 @@ def _as_hwc(
 def file_sha256(path: str | os.PathLike) -> str:
     """Hex SHA-256 of a file's bytes, streamed in 1 MiB blocks (panoramas can be gigabytes)."""
     digest = hashlib.sha256()
-    with open(path, "rb") as f:
+    with storage.open_input(path) as f:
         for block in iter(lambda: f.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import pyarrow as pa
 
-from puffin4m.engine import chunks, tables
+from puffin4m.engine import chunks, storage, tables
 from puffin4m.engine.errors import BadArguments, MissingInput
 from puffin4m.engine.layout import file_signature
 from puffin4m.engine.stage import Context, Stage, reason_kind
@@ -47,7 +47,7 @@ def _unreadable_sha(path: str) -> str:
     return hashlib.sha256(f"path:{path}".encode()).hexdigest()
 
 
-def _mask_sha256(path: Path) -> str | None:
+def _mask_sha256(path: str | Path) -> str | None:
     try:
         return file_sha256(mask_path_for(path))
     except FileNotFoundError:
@@ -60,7 +60,7 @@ def _limits_key(limits: PanoramaLimits) -> str:
     return chunks.fingerprint(limits)[:16]
 
 
-def describe(path: Path, limits: PanoramaLimits, sha256: str | None = None) -> dict:
+def describe(path: str | Path, limits: PanoramaLimits, sha256: str | None = None) -> dict:
     """Hash (unless known) and header facts of one file; a failed row (with the reason) if it
     is unusable."""
     size, mtime_ns, inode, ctime_ns = file_signature(path)
@@ -87,14 +87,14 @@ def describe(path: Path, limits: PanoramaLimits, sha256: str | None = None) -> d
     return {**row, **{key: getattr(info, key) for key in _HEADER}}
 
 
-def _describe_entry(entry: Path | tuple[Path, str], limits: PanoramaLimits) -> dict:
+def _describe_entry(entry: str | Path | tuple[str | Path, str], limits: PanoramaLimits) -> dict:
     """describe() of a path to hash, or of (path, known sha256) to check the header of."""
-    if isinstance(entry, Path):
-        return describe(entry, limits)
-    return describe(entry[0], limits, entry[1])
+    if isinstance(entry, tuple):
+        return describe(entry[0], limits, entry[1])
+    return describe(entry, limits)
 
 
-def _entry_row(path: Path, reason: str) -> dict:
+def _entry_row(path: str | Path, reason: str) -> dict:
     """The failed row of an entry that is not a usable file (tried again by the next run)."""
     return {
         "path": str(path),
@@ -116,9 +116,9 @@ def _read_metadata(path: str | Path | None) -> dict[str, dict[str, str]]:
         return {row[key]: {k: v for k, v in row.items() if k != key} for row in reader}
 
 
-def _metadata_for(path: str, pano_dir: Path, metadata: dict) -> dict[str, str]:
+def _metadata_for(path: str, pano_dir: str | Path, metadata: dict) -> dict[str, str]:
     relative = os.path.relpath(path, pano_dir)
-    for key in (relative, Path(path).name, path):
+    for key in (relative, storage.base_name(path), path):
         if key in metadata:
             return metadata[key]
     return {}
@@ -134,7 +134,9 @@ def _previous_rows(table_path: Path) -> dict[str, dict]:
     }
 
 
-def _reuse(cached: dict | None, path: Path, limits: PanoramaLimits) -> dict | Path | tuple:
+def _reuse(
+    cached: dict | None, path: str | Path, limits: PanoramaLimits
+) -> dict | str | Path | tuple:
     """The cached row of a file while still true, (path, sha256) when only its header and mask
     must be checked again, else the path (hash it again)."""
     if cached is None or cached["sha256"] == _unreadable_sha(str(path)):
@@ -152,7 +154,7 @@ def ingest(ctx: Context) -> dict:
     """Write OUT/ingest/panoramas.parquet for every panorama file under the input folder."""
     if ctx.inputs.pano_dir is None:
         raise BadArguments("ingest needs the folder of panoramas (--pano-dir)")
-    pano_dir, config, executor = Path(ctx.inputs.pano_dir), ctx.config, ctx.executor
+    pano_dir, config, executor = storage.location(ctx.inputs.pano_dir), ctx.config, ctx.executor
     source, license = ctx.inputs.source, ctx.inputs.license
     metadata = _read_metadata(ctx.inputs.meta)
     previous = _previous_rows(ctx.layout.panoramas_table)
@@ -165,7 +167,7 @@ def ingest(ctx: Context) -> dict:
     for path in paths:
         reused = _reuse(previous.get(str(path)), path, config.limits)
         (known if isinstance(reused, dict) else todo).append(reused)
-    lost = lambda entry, reason: _entry_row(entry if isinstance(entry, Path) else entry[0], reason)
+    lost = lambda entry, reason: _entry_row(entry[0] if isinstance(entry, tuple) else entry, reason)
     described = known + list(
         executor.map(
             functools.partial(_describe_entry, limits=config.limits),
