@@ -15,10 +15,16 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from test_pipeline import _free_port, cli, config_path, pano_dir, ray_cluster, reference  # noqa: F401
+import test_pipeline
+from test_pipeline import _free_port, cli
 
 from puffin4m.engine.lease import STATE_DIR, StoreLease
 from puffin4m.engine.storage import Store
+
+config_path = test_pipeline.config_path  # the fixtures shared with the local runs' tests
+pano_dir = test_pipeline.pano_dir
+reference = test_pipeline.reference
+ray_cluster = test_pipeline.ray_cluster
 
 BUCKET = "puffin"
 PRIVATE = (
@@ -44,7 +50,7 @@ def s3(tmp_path_factory):
     server = moto_server.ThreadedMotoServer(ip_address="127.0.0.1", port=port, verbose=False)
     try:
         server.start()
-    except Exception as error:  # noqa: BLE001: any failure to start is a reason to skip
+    except Exception as error:  # any failure to start is a reason to skip
         pytest.skip(f"the moto S3 server could not start on 127.0.0.1:{port}: {error}")
     environment = {
         "AWS_ACCESS_KEY_ID": "testing",
@@ -143,7 +149,7 @@ def _undigested(data: bytes):
 
 
 def test_a_run_from_s3_to_s3_gives_the_shards_of_a_local_run(s3_run, reference, pano_dir):
-    out, tree, staging = s3_run
+    _, tree, staging = s3_run
     local = local_tree(reference)
     assert sorted(tree) == sorted(local)
     for key in sorted(tree):
@@ -220,3 +226,19 @@ def test_a_stale_lease_on_s3_is_taken_over(s3, s3_panoramas, tmp_path):
     assert result.returncode == 0, result.stderr[-2000:]
     assert Store(out).read("ingest/panoramas.parquet") is not None
     assert Store(out).read(StoreLease.KEY) is None  # released at the end
+
+
+def test_an_existing_ray_cluster_on_s3_gives_the_same_bytes(
+    s3, s3_run, s3_panoramas, config_path, tmp_path, ray_cluster
+):
+    _, expected, _ = s3_run
+    address, environment, temp = ray_cluster  # started with the store's environment
+    out = f"s3://{BUCKET}/ray"
+    result = cli(
+        "run", "--pano-dir", s3_panoramas, "--out", out, "--work-dir", tmp_path,
+        "--config", config_path, "--executor", "ray", "--ray-address", address,
+        env=environment, timeout=900,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert store_tree(out) == expected
+    assert list(temp.glob("session_*/logs/worker-*.out"))  # the chunks ran in the cluster

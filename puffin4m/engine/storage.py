@@ -63,19 +63,18 @@ def filesystem(url: str) -> tuple[Any, str]:
         raise BadArguments(f"{url}: {error}") from None
 
 
-def _url(fs: Any, path: str) -> str:
-    return fs.unstrip_protocol(path)
-
-
 def list_files(url: str) -> list[str]:
-    """The URLs of every file under a URL (recursive, sorted); [] when there is none."""
+    """The URLs of every file under a URL (recursive, sorted, spelt as the URL given); []
+    when there is none."""
     fs, root = filesystem(url)
     fs.invalidate_cache()
+    root = root.rstrip("/")
     try:
         found = fs.find(root)
     except FileNotFoundError:
         return []
-    return sorted(_url(fs, path) for path in found)
+    base = url.rstrip("/")
+    return sorted(base + path[len(root) :] for path in found if path.startswith(root + "/"))
 
 
 def _nanoseconds(value: Any) -> int:
