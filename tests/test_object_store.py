@@ -89,9 +89,8 @@ def local_tree(folder: Path) -> dict[str, bytes]:
 def s3_panoramas(s3, pano_dir):
     """The panoramas of the local reference run, uploaded to s3://puffin/panos."""
     store = Store(f"s3://{BUCKET}")
-    for path in sorted(pano_dir.rglob("*")):
-        if path.is_file():
-            store.upload(path, f"panos/{path.relative_to(pano_dir).as_posix()}")
+    files = [path for path in sorted(pano_dir.rglob("*")) if path.is_file()]
+    store.upload_all({f"panos/{p.relative_to(pano_dir).as_posix()}": p for p in files})
     return f"s3://{BUCKET}/panos"
 
 
@@ -242,3 +241,20 @@ def test_an_existing_ray_cluster_on_s3_gives_the_same_bytes(
     assert result.returncode == 0, result.stderr[-3000:]
     assert store_tree(out) == expected
     assert list(temp.glob("session_*/logs/worker-*.out"))  # the chunks ran in the cluster
+
+
+def test_an_export_to_s3_is_the_local_export(s3, s3_run, reference, config_path, tmp_path):
+    out, _, _ = s3_run
+    dest = f"s3://{BUCKET}/exported"
+    local = tmp_path / "exported"
+    for source, target in ((out, dest), (reference, local)):
+        result = s3_cli(
+            s3, "export", "--layout", "webdataset", "--out", source, "--dest", target,
+            "--config", config_path, "--work-dir", tmp_path / "staging",
+        )  # fmt: skip
+        assert result.returncode == 0, result.stderr[-3000:]
+    exported, expected = store_tree(dest), local_tree(local)
+    assert sorted(exported) == sorted(expected)
+    tars = [key for key in expected if key.endswith(".tar")]
+    assert tars and all(exported[key] == expected[key] for key in tars)
+    assert Store(dest).read(f"{STATE_DIR}/published.json") is not None  # its record, last

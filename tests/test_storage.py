@@ -25,15 +25,23 @@ def url() -> str:
 def calls(monkeypatch) -> list[tuple[str, str]]:
     """Every change made to a store, in order: (what, key)."""
     made: list[tuple[str, str]] = []
-    for name in ("write", "upload", "remove"):
-        original = getattr(Store, name)
+    write, upload_all, remove = Store.write, Store.upload_all, Store.remove
 
-        def recorded(self, *args, _name=name, _original=original):
-            key = args[1] if _name == "upload" else args[0]
-            made.append((_name, key))
-            return _original(self, *args)
+    def recorded_write(self, key, data):
+        made.append(("write", key))
+        return write(self, key, data)
 
-        monkeypatch.setattr(Store, name, recorded)
+    def recorded_upload_all(self, files):
+        made.extend(("upload", key) for key in files)
+        return upload_all(self, files)
+
+    def recorded_remove(self, key):
+        made.append(("remove", key))
+        return remove(self, key)
+
+    monkeypatch.setattr(Store, "write", recorded_write)
+    monkeypatch.setattr(Store, "upload_all", recorded_upload_all)
+    monkeypatch.setattr(Store, "remove", recorded_remove)
     return made
 
 
@@ -91,8 +99,12 @@ def test_a_committed_chunk_is_published_with_its_manifest_last(tmp_path, url, ca
         "render/chunks/a/manifest.json",
         "render/chunks/a/views/x.jpg",
     ]
-    assert calls[-1] == ("write", "render/chunks/a/manifest.json")
     assert calls[0] == ("remove", "render/chunks/a/manifest.json")  # before any file changes
+    assert sorted(calls[1:3]) == [
+        ("upload", "render/chunks/a/labels.parquet"),
+        ("upload", "render/chunks/a/views/x.jpg"),
+    ]
+    assert calls[-1] == ("write", "render/chunks/a/manifest.json")
     manifest = (staging / "render/chunks/a/manifest.json").read_bytes()
     assert store.read("render/chunks/a/manifest.json") == manifest
 

@@ -26,9 +26,12 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO
+from typing import TYPE_CHECKING, BinaryIO
 
 from puffin4m.engine.errors import UserError
+
+if TYPE_CHECKING:
+    from puffin4m.engine.storage import Store
 
 LEASE_RENEW_S = 30.0
 LEASE_STALE_S = 300.0
@@ -235,7 +238,7 @@ class StoreLease:
 
     KEY = f"{STATE_DIR}/lease"
 
-    def __init__(self, store, command: str | None = None):
+    def __init__(self, store: Store, command: str | None = None):
         self.store = store
         self.command = command or " ".join(["puffin4m", *sys.argv[1:]])
         self.started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())

@@ -143,8 +143,7 @@ def _publish_chunk(staging: Path, store: Store, chunk: Path) -> None:
         for p in sorted(chunk.rglob("*"))
         if p.is_file() and p.name != MANIFEST and not _hidden(p.relative_to(chunk))
     }
-    for key, path in files.items():
-        store.upload(path, key)
+    store.upload_all(files)
     for key in store.files(prefix):
         if key not in files and key != f"{prefix}/{MANIFEST}":
             store.remove(key)
@@ -161,9 +160,7 @@ def _publish_unit(staging: Path, store: Store, name: str | None) -> None:
     before = json.loads(published) if published else {}
     if published is not None:
         store.remove(key)
-    for relative, path in files.items():
-        if before.get(relative) != record[relative]:
-            store.upload(path, relative)
+    store.upload_all({k: path for k, path in files.items() if before.get(k) != record[k]})
     if name is not None:
         for relative in store.files(name):
             if relative not in record and relative.split("/")[1] != "chunks":
@@ -179,10 +176,11 @@ def _publish_chunks(staging: Path, store: Store, name: str) -> None:
     folder = staging / name / "chunks"
     if not folder.is_dir():
         return
+    tags = store.files(f"{name}/chunks")
     committed = [p for p in folder.iterdir() if not p.name.startswith(".")]
     for chunk in sorted(p for p in committed if (p / MANIFEST).is_file()):
-        prefix = chunk.relative_to(staging).as_posix()
-        if store.read(f"{prefix}/{MANIFEST}") != (chunk / MANIFEST).read_bytes():
+        key = f"{chunk.relative_to(staging).as_posix()}/{MANIFEST}"
+        if key not in tags or not store.holds(key, (chunk / MANIFEST).read_bytes(), tags[key]):
             _publish_chunk(staging, store, chunk)
 
 
@@ -217,18 +215,18 @@ def pull(staging: Path, store: Store) -> None:
 
 
 def _pull_chunk(staging: Path, store: Store, prefix: str, keys: dict[str, str]) -> None:
-    manifest = store.read(f"{prefix}/{MANIFEST}")
-    local = staging / prefix
-    if manifest is None or (
-        (local / MANIFEST).is_file() and (local / MANIFEST).read_bytes() == manifest
-    ):
+    key, local = f"{prefix}/{MANIFEST}", staging / prefix / MANIFEST
+    if local.is_file() and store.holds(key, local.read_bytes(), keys[key]):
         return
-    with atomic_directory(local) as tmp:
-        for key in keys:
-            if key.startswith(prefix + "/") and key != f"{prefix}/{MANIFEST}":
-                target = tmp / key[len(prefix) + 1 :]
-                target.parent.mkdir(parents=True, exist_ok=True)
-                store.download(key, target)
+    manifest = store.read(key)
+    if manifest is None:
+        return
+    with atomic_directory(staging / prefix) as tmp:
+        files = {k: tmp / k[len(prefix) + 1 :] for k in keys if k.startswith(prefix + "/")}
+        files.pop(key)
+        for path in files.values():
+            path.parent.mkdir(parents=True, exist_ok=True)
+        store.download_all(files)
         (tmp / MANIFEST).write_bytes(manifest)
 
 

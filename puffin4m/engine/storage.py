@@ -78,11 +78,11 @@ def list_files(url: str) -> list[str]:
 
 
 def _nanoseconds(value: Any) -> int:
+    """A modification time in ns, to the whole second: a listing and a HEAD request of the
+    same S3 object give it to the millisecond and to the second."""
     if isinstance(value, datetime):
-        return int(value.timestamp() * 1e9)
-    if isinstance(value, int | float):
-        return int(value * 1e9)
-    return 0
+        value = value.timestamp()
+    return int(value) * 10**9 if isinstance(value, int | float) else 0
 
 
 def signature(url: str) -> tuple[int, int, int, int]:
@@ -212,11 +212,25 @@ class Store:
         self.write(relative, data)
         return True
 
-    def upload(self, local: Path, relative: str) -> None:
-        self.fs.put_file(str(local), self.key(relative))
+    def holds(self, relative: str, data: bytes, tag: str | None) -> bool:
+        """Whether a key holds `data`: by its listed tag when that is the bytes' MD5 (an S3
+        ETag of a single upload), else by reading it."""
+        if tag == '"' + hashlib.md5(data, usedforsecurity=False).hexdigest() + '"':
+            return True
+        return self.read(relative) == data
+
+    def upload_all(self, files: dict[str, Path]) -> None:
+        """Upload local files to their keys (concurrently where the filesystem can)."""
+        if files:
+            self.fs.put([str(p) for p in files.values()], [self.key(k) for k in files])
 
     def download(self, relative: str, local: Path) -> None:
         self.fs.get_file(self.key(relative), str(local))
+
+    def download_all(self, files: dict[str, Path]) -> None:
+        """Download keys to local files (concurrently where the filesystem can)."""
+        if files:
+            self.fs.get([self.key(k) for k in files], [str(p) for p in files.values()])
 
     def remove(self, relative: str) -> None:
         try:
