@@ -11,6 +11,7 @@ import pytest
 
 from puffin4m.engine import mirror, storage
 from puffin4m.engine.chunks import Chunk, write_chunk
+from puffin4m.engine.layout import Layout
 from puffin4m.engine.lease import OutputBusy, StoreLease, owner_token
 from puffin4m.engine.storage import Store
 
@@ -223,3 +224,8 @@ def test_the_store_lease_refuses_a_live_holder_and_takes_over_a_dead_one(url):
     store.write(StoreLease.KEY, json.dumps(dead).encode())
     with StoreLease(store, command="puffin4m run second"):
         assert json.loads(store.read(StoreLease.KEY))["command"] == "puffin4m run second"
+
+
+def test_a_layout_on_a_url_points_to_its_staging_folder():
+    with pytest.raises(storage.BadArguments, match="mirror.opened"):
+        Layout("s3://bucket/out")

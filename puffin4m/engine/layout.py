@@ -27,7 +27,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from puffin4m.engine import storage, tables
-from puffin4m.engine.errors import MissingInput
+from puffin4m.engine.errors import BadArguments, MissingInput
 
 GUIDANCE_COLUMNS = (
     "group_id",
@@ -98,6 +98,11 @@ class Layout:
     root: Path
 
     def __init__(self, root: str | os.PathLike) -> None:
+        if storage.is_url(root):
+            raise BadArguments(
+                f"{root}: an OUT on an object store is worked on in its staging folder, "
+                "`with puffin4m.engine.mirror.opened(URL) as out:`"
+            )
         object.__setattr__(self, "root", Path(root))
 
     def stage_dir(self, stage: str) -> Path:
