@@ -204,9 +204,7 @@ def test_a_killed_run_on_s3_resumes_to_the_same_bytes(
 def test_a_second_writer_of_an_s3_out_is_refused_in_one_line(s3, s3_panoramas, tmp_path):
     out = f"s3://{BUCKET}/busy"
     with StoreLease(Store(out), command="puffin4m run (the holder)"):
-        result = s3_cli(
-            s3, "ingest", "--pano-dir", s3_panoramas, "--out", out, "--work-dir", tmp_path
-        )
+        result = s3_cli(s3, "run", "--pano-dir", s3_panoramas, "--out", out, "--work-dir", tmp_path)
     lines = [line for line in result.stderr.splitlines() if line.strip()]
     assert result.returncode == 2, result.stderr[-2000:]
     assert len(lines) == 1 and lines[0].startswith("Error: "), result.stderr[-2000:]
