@@ -50,7 +50,11 @@ def tree_bytes(folder: Path) -> dict[str, bytes]:
 def assert_same_tree(actual: Path, expected: Path) -> None:
     """Both folders hold the same files with the same bytes; a failure names the paths that
     are missing, extra or different (not the bytes)."""
-    got, want = tree_bytes(actual), tree_bytes(expected)
+    assert_same_files(tree_bytes(actual), tree_bytes(expected))
+
+
+def assert_same_files(got: dict[str, bytes], want: dict[str, bytes]) -> None:
+    """The same paths with the same bytes; a failure names the paths that differ."""
     differences = sorted(
         [f"missing {path}" for path in want.keys() - got.keys()]
         + [f"extra {path}" for path in got.keys() - want.keys()]

@@ -16,6 +16,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import test_pipeline
+from conftest import assert_same_files
 from test_pipeline import _free_port, cli
 
 from puffin4m.engine.lease import STATE_DIR, StoreLease
@@ -161,7 +162,7 @@ def test_a_run_from_s3_to_s3_gives_the_shards_of_a_local_run(s3_run, reference, 
         else:  # crops, shards, indexes, statistics, the card, the shards' completion record
             assert tree[key] == local[key], key
     assert any(key.startswith("shards/single-") and key.endswith(".tar") for key in tree)
-    assert local_tree(staging) == tree  # the staging folder holds what was published
+    assert_same_files(local_tree(staging), tree)  # the staging folder holds what was published
 
 
 def test_a_killed_run_on_s3_resumes_to_the_same_bytes(
@@ -198,7 +199,7 @@ def test_a_killed_run_on_s3_resumes_to_the_same_bytes(
     assert partial != expected  # stopped part-way
     result = subprocess.run(command(tmp_path / "last"), env=s3, capture_output=True, text=True)
     assert result.returncode == 0, result.stderr[-3000:]
-    assert store_tree(out) == expected
+    assert_same_files(store_tree(out), expected)
 
 
 def test_a_second_writer_of_an_s3_out_is_refused_in_one_line(s3, s3_panoramas, tmp_path):
@@ -237,7 +238,7 @@ def test_an_existing_ray_cluster_on_s3_gives_the_same_bytes(
         env=environment, timeout=900,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr[-3000:]
-    assert store_tree(out) == expected
+    assert_same_files(store_tree(out), expected)
     assert list(temp.glob("session_*/logs/worker-*.out"))  # the chunks ran in the cluster
 
 
