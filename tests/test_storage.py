@@ -4,12 +4,13 @@ only complete units fetched; one writer per OUT by a lease object."""
 
 import json
 import os
+import time
 import uuid
 from pathlib import Path
 
 import pytest
 
-from puffin4m.engine import mirror, storage
+from puffin4m.engine import lease, mirror, storage
 from puffin4m.engine.chunks import Chunk, write_chunk
 from puffin4m.engine.layout import Layout
 from puffin4m.engine.lease import OutputBusy, StoreLease, owner_token
@@ -229,3 +230,12 @@ def test_the_store_lease_refuses_a_live_holder_and_takes_over_a_dead_one(url):
 def test_a_layout_on_a_url_points_to_its_staging_folder():
     with pytest.raises(storage.BadArguments, match="mirror.opened"):
         Layout("s3://bucket/out")
+
+
+def test_a_held_store_lease_is_renewed(url, monkeypatch):
+    monkeypatch.setattr(lease, "LEASE_RENEW_S", 0.05)
+    store = Store(url)
+    with StoreLease(store):
+        first = json.loads(store.read(StoreLease.KEY))["expires"]
+        time.sleep(0.5)
+        assert json.loads(store.read(StoreLease.KEY))["expires"] > first

@@ -244,6 +244,7 @@ class StoreLease:
         self.started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
         self._held: bytes | None = None
         self._stop = threading.Event()
+        self._renewer: threading.Thread | None = None
 
     def _body(self) -> bytes:
         token = owner_token()
@@ -279,7 +280,8 @@ class StoreLease:
         else:
             raise OutputBusy(f"{self.store.url}: its lease keeps changing hands; try again")
         self._held = body
-        threading.Thread(target=self._renew, daemon=True).start()
+        self._renewer = threading.Thread(target=self._renew, daemon=True)
+        self._renewer.start()
         return self
 
     def _renew(self) -> None:
@@ -293,6 +295,8 @@ class StoreLease:
 
     def __exit__(self, *exc) -> None:
         self._stop.set()
+        if self._renewer is not None:
+            self._renewer.join()  # a renewal in flight changes what is held
         if self._held is not None and self.store.read(self.KEY) == self._held:
             self.store.remove(self.KEY)
 
