@@ -19,6 +19,7 @@ import test_pipeline
 from conftest import assert_same_files
 from test_pipeline import _free_port, cli
 
+from puffin4m.engine.chunks import MANIFEST
 from puffin4m.engine.lease import STATE_DIR, StoreLease
 from puffin4m.engine.storage import Store
 
@@ -165,6 +166,11 @@ def test_a_run_from_s3_to_s3_gives_the_shards_of_a_local_run(s3_run, reference, 
     assert_same_files(local_tree(staging), tree)  # the staging folder holds what was published
 
 
+def _published(out: str, stage: str) -> int:
+    """How many of a stage's chunks are complete on the store."""
+    return sum(key.endswith(MANIFEST) for key in Store(out).files(f"{stage}/chunks"))
+
+
 def test_a_killed_run_on_s3_resumes_to_the_same_bytes(
     s3, s3_run, s3_panoramas, config_path, tmp_path
 ):
@@ -179,9 +185,17 @@ def test_a_killed_run_on_s3_resumes_to_the_same_bytes(
             "--config", str(config_path), "--workers", "2",
         ]  # fmt: skip
 
-    kills = 0
-    for attempt, delay in enumerate(rng.uniform(2.0, 9.0, 4)):
-        staging = tmp_path / ("fresh" if attempt == 2 else "staging")  # once on another machine
+    # killed while publishing align's chunks, render's, the shards (from a fresh staging
+    # folder, as on another machine) and then at a random moment
+    moments = [
+        lambda: _published(out, "align") > 0,
+        lambda: _published(out, "render") > 0,
+        lambda: any(key.startswith("shards/") for key in Store(out).files("shards")),
+        lambda: False,
+    ]
+    kills, seen = 0, []
+    for attempt, moment in enumerate(moments):
+        staging = tmp_path / ("fresh" if attempt == 2 else "staging")
         process = subprocess.Popen(
             command(staging),
             env=s3,
@@ -189,14 +203,16 @@ def test_a_killed_run_on_s3_resumes_to_the_same_bytes(
             stderr=subprocess.DEVNULL,
             start_new_session=True,
         )
-        time.sleep(delay)
+        deadline = time.monotonic() + rng.uniform(2.0, 6.0) + (60 if attempt < 3 else 0)
+        while process.poll() is None and not moment() and time.monotonic() < deadline:
+            time.sleep(0.1)
         if process.poll() is None:
             os.killpg(process.pid, signal.SIGKILL)
             kills += 1
         process.wait()
-    assert kills >= 1
-    partial = store_tree(out)
-    assert partial != expected  # stopped part-way
+        seen.append((_published(out, "align"), _published(out, "render")))
+    print(f"complete align and render chunks on the store after each kill: {seen}")
+    assert kills >= 3
     result = subprocess.run(command(tmp_path / "last"), env=s3, capture_output=True, text=True)
     assert result.returncode == 0, result.stderr[-3000:]
     assert_same_files(store_tree(out), expected)
