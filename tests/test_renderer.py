@@ -160,6 +160,47 @@ def test_recipe_views_of_a_photo_are_closer_to_the_sensor_reference_than_area_re
     assert ours_db >= area_db + 1.0, (ours_db, area_db)
 
 
+def recipe_views_and_references(minification, seed):
+    """Three recipe cameras (roll, pitch U[-45, 45] deg) at a minification, 256-pixel crops of a
+    2048 x 1024 copy of PHOTO (the recipe's 512 of 4096 x 2048, halved): ours, plain bilinear,
+    GeoCalib's area resize and the 8x8 supersampled reference."""
+    image = cv2.resize(read_panorama(PHOTO).rgb, (2048, 1024), interpolation=cv2.INTER_AREA)
+    height, size = image.shape[0], 256
+    vfov = 2 * np.arctan(minification * np.pi * size / (2 * height))
+    rng = np.random.default_rng(seed)
+    cameras = [
+        Camera(*(rng.uniform(-45, 45, 2) * DEG), rng.uniform(0, 2 * np.pi), vfov, size, size)
+        for _ in range(3)
+    ]
+    target = int(round(np.pi * cameras[0].focal))  # area resize: 1 pixel per crop pixel
+    small = cv2.resize(image, (2 * target, target), interpolation=cv2.INTER_AREA)
+    views = {
+        "ours": list(render_views(image.copy(), cameras)),
+        "bilinear": [
+            renderer.bilinear_equirect(image, *c.equirect_coordinates(2048, 1024)) for c in cameras
+        ],
+        "area": [
+            renderer.bilinear_equirect(small, *c.equirect_coordinates(2 * target, target))
+            for c in cameras
+        ],
+    }
+    return views, [renderer.supersampled_view(image, c) for c in cameras]
+
+
+@pytest.mark.skipif(not PHOTO.is_file(), reason="shared panoramas absent")
+@pytest.mark.parametrize("minification", [1.95, 2.55])
+def test_wide_recipe_views_of_a_photo_are_closer_to_the_sensor_reference_than_bilinear_and_area(
+    minification,
+):
+    """Views whose corners use pyramid level 0 and whose centres use levels 1 and 2."""
+    views, reference = recipe_views_and_references(minification, seed=6)
+    db = {
+        name: np.mean([psnr(v, r) for v, r in zip(rendered, reference)])
+        for name, rendered in views.items()
+    }
+    assert db["ours"] >= max(db["bilinear"], db["area"]), db
+
+
 def test_supersampled_view_averages_lookups_spread_over_each_pixel():
     image = np.random.default_rng(4).uniform(0, 255, (256, 512, 3)).astype(np.float32)
     camera = Camera(0.1, 0.2, 0.3, 50 * DEG, 24, 16)
@@ -189,3 +230,20 @@ def test_sub_pixel_offset_moves_the_rays():
     expected_u, expected_v = direction_to_equirect(d, 1000, 500)
     np.testing.assert_allclose(u, expected_u, atol=2e-3)
     np.testing.assert_allclose(v, expected_v, atol=2e-3)
+
+
+@pytest.mark.parametrize("latitude_deg", [0.0, 35.0, 40.0, 60.0, 90.0])
+def test_sampled_level_rises_with_the_footprint_and_is_finer_than_it(latitude_deg):
+    footprint = np.linspace(-1.0, 6.0, 7001, dtype=np.float32)
+    level = renderer.sharpened_level(footprint, np.cos(latitude_deg * DEG))
+    assert np.all(np.diff(level) > 0) and np.all(level < footprint)
+
+
+def test_a_magnified_view_near_the_equator_is_one_bilinear_lookup_of_the_panorama():
+    """Every pixel's footprint is below one panorama pixel and its rows are too close to the
+    equator to be latitude-compensated: the view is plain bilinear."""
+    image = np.random.default_rng(5).integers(0, 256, (1024, 2048, 3), dtype=np.uint8)
+    camera = Camera(0.1, 0.05, 2.0, 20 * DEG, 160, 120)  # 0.4 panorama px per crop px
+    (view,) = render_views(image.copy(), [camera])
+    expected = renderer.bilinear_equirect(image, *camera.equirect_coordinates(2048, 1024))
+    np.testing.assert_array_equal(view, expected)

@@ -3,9 +3,11 @@
 A panorama is decoded once and turned into a *latitude-compensated Gaussian pyramid*, then any
 number of views sample it:
 
-- Level m + 1 is level m prefiltered by a [1 4 6 4 1]/16 binomial (wrapping at the seam and
-  continuing across the poles) and averaged 2x2, so every level is itself an equirectangular
-  image with the pixel-centre convention of `camera`.
+- Level m + 1 is level m averaged 2x2, then smoothed on the coarse grid by the half-band kernel
+  [-1 0 9 16 9 0 -1]/32 (wrapping at the seam and continuing across the poles), so every level
+  is itself an equirectangular image with the pixel-centre convention of `camera`. The half-band
+  kernel removes the top of each level's band as [1 2 1]/4 would, but keeps more of the band
+  below it (0.72 against 0.65 of a component at 0.2 cycle per pixel, 0.16 against 0.25 at 1/3).
 - Equirectangular rows stretch by 1/cos(latitude): a footprint that is round on the sphere is
   1/cos(lat) times wider than tall in the panorama. Each level's rows are therefore blurred
   horizontally (wrapping at the seam) by the extra width that makes its filter round on the sphere,
@@ -17,12 +19,15 @@ number of views sample it:
   than the footprint (`sharpened_level`), and the two nearest levels are sampled bilinearly
   (wrapping at the seam, interpolating across the poles) and blended.
 
-A level's filter is a Gaussian of standard deviation 0.85-0.95 of its pixel (bilinear lookup
-included), wider than the box a sensor pixel integrates (0.29 of the footprint: the supersampled
+A level's filter is about as wide as a Gaussian of standard deviation 0.85-0.95 of its pixel
+(the same half-amplitude frequency, bilinear lookup included), wider than the box a sensor pixel integrates (0.29 of the footprint: the supersampled
 reference `supersampled_view`). Sampling finer levels trades that blur against aliasing; blends
 with level 0, which is not prefiltered, leak aliasing sooner than blends of two Gaussian levels,
-so the offset is smaller while level 0 takes part. The offsets are the largest that keep 2- and
-3-pixel checkerboards and 1-pixel stripes near a pole flat (pixel std < 8 of 255; bilinear: 99).
+so the offset is smaller while level 0 takes part: 0.15 of a level up to a footprint level of
+0.9, 0.25 at level 1, rising to 0.5 at level 2 (`OFFSET_KNOTS`). With the half-band levels these
+keep 2- and 3-pixel checkerboards and 1-pixel stripes near a pole flat (pixel std < 8 of 255;
+bilinear: 99); larger offsets below footprint level 0.9 would sharpen narrow views but leak the
+stripes near a pole.
 So the filter of every output pixel follows its footprint: no aliasing on fine texture, little
 blur on coarse texture, no seam, no pole artefact.
 """
@@ -35,11 +40,16 @@ import numpy as np
 from puffin4m.geometry.camera import Camera, equirect_row_latitude
 
 PYRAMID_ALIGN = 64  # panorama widths are resampled once to a multiple of this (exact levels)
-# sharpened_level: the level offset is OFFSET_LOW below level 1, rising to OFFSET_HIGH at level 2
-OFFSET_LOW, OFFSET_HIGH = 0.15, 0.4
+# sharpened_level: (footprint level, offset) knots, the offset interpolated linearly between them
+OFFSET_KNOTS = ([0.0, 0.5, 0.85, 1.0, 2.0], [0.15, 0.4, 0.55, 0.25, 0.5])
+POLE_OFFSET, SHARP_LATITUDES = 0.15, (30.0, 45.0)
+_BOX_ROWS = 128  # render_view: a level is sampled over boxes at most this tall (_covering_boxes)
+_OFFSET_GRID = 8  # footprint_level: the offset is computed every this many pixels
 REFERENCE_SAMPLES = 8  # supersampled_view: 8 x 8 lookups per pixel
-_BINOMIAL = np.array([1.0, 2.0, 1.0], np.float32) / 4.0
-_STEP_VARIANCE = 1.0 / 16.0 + 1.0 / 2.0  # 2x2 box + binomial, in units of the coarser level
+# half-band smoothing on the coarse grid: flatter passband and lower stopband than [1 2 1]/4, whose
+# variance it is given (the two have the same half-amplitude frequency, 1/4 cycle per pixel)
+_KERNEL = np.array([-1.0, 0.0, 9.0, 16.0, 9.0, 0.0, -1.0], np.float32) / 32.0
+_STEP_VARIANCE = 1.0 / 16.0 + 1.0 / 2.0  # 2x2 box + _KERNEL, in units of the coarser level
 _BILINEAR_VARIANCE = 1.0 / 6.0  # mean variance of bilinear interpolation, in level px^2
 _BAND_ROWS = 256  # output rows per downsampling band: bounds temporary memory
 _BLOCK_ROWS = 32  # latitude compensation is done lazily in blocks of this many rows
@@ -80,25 +90,27 @@ def across_pole_rows(image: np.ndarray, rows: np.ndarray) -> np.ndarray:
 
 
 def _smooth_wrapped(image: np.ndarray) -> np.ndarray:
-    """Separable _BINOMIAL blur that wraps at the seam and continues across the poles.
+    """Separable _KERNEL blur that wraps at the seam and continues across the poles.
 
-    The interior is filtered in one call; only the one-pixel border, whose neighbours lie across
-    the seam or a pole, is recomputed from small padded strips (no full-size padded copy).
+    The interior is filtered in one call; only the border within the kernel radius, whose
+    neighbours lie across the seam or a pole, is recomputed from small padded strips (no
+    full-size padded copy).
     """
     height, width = image.shape[:2]
-    blur = lambda a: cv2.sepFilter2D(a, -1, _BINOMIAL, _BINOMIAL).reshape(a.shape)
+    r = len(_KERNEL) // 2
+    blur = lambda a: cv2.sepFilter2D(a, -1, _KERNEL, _KERNEL).reshape(a.shape)
     out = blur(image)
-    beyond = across_pole_rows(image, np.array([-1, height]))
+    beyond = across_pole_rows(image, np.r_[-r:0, height : height + r])
     for rows, target in (
-        (np.concatenate([beyond[:1], image[:2]]), 0),
-        (np.concatenate([image[-2:], beyond[1:]]), height - 1),
+        (np.concatenate([beyond[:r], image[: 2 * r]]), slice(0, r)),
+        (np.concatenate([image[-2 * r :], beyond[r:]]), slice(height - r, height)),
     ):
-        rows = np.concatenate([rows[:, -1:], rows, rows[:, :1]], axis=1)
-        out[target] = blur(rows)[1, 1:-1]
-    columns = np.array([width - 2, width - 1, 0, 1])  # the first/last columns with neighbours
-    strip = np.concatenate([beyond[:1, columns], image[:, columns], beyond[1:, columns]])
-    strip = blur(strip)[1:-1]
-    out[:, -1], out[:, 0] = strip[:, 1], strip[:, 2]
+        rows = np.concatenate([rows[:, -r:], rows, rows[:, :r]], axis=1)
+        out[target] = blur(rows)[r : 2 * r, r:-r]
+    columns = np.concatenate([np.arange(width - 2 * r, width), np.arange(2 * r)])
+    strip = np.concatenate([beyond[:r, columns], image[:, columns], beyond[r:, columns]])
+    strip = blur(strip)[r:-r]
+    out[:, width - r :], out[:, :r] = strip[:, r : 2 * r], strip[:, 2 * r : 3 * r]
     return out
 
 
@@ -267,19 +279,36 @@ def _max_levels(width: int, height: int) -> int:
     return levels
 
 
-def footprint_level(camera: Camera, pano_height: int) -> np.ndarray:
+def footprint_level(camera: Camera, pano_height: int, v: np.ndarray) -> np.ndarray:
     """Continuous pyramid level per pixel: log2 of its angular footprint (1/(f |d_c|^1.5) for a
     pinhole, `Camera.footprint_log2` through a lens) measured in panorama pixels (pi / H radians
-    each), sharpened."""
-    centre = np.float32(np.log2(pano_height / (np.pi * camera.focal)))
-    return sharpened_level(centre + camera.footprint_log2())
+    each), sharpened by an offset that depends on it and on the latitude of its panorama row v.
+
+    The offset varies slowly across a view: it is computed on a grid _OFFSET_GRID times coarser
+    and interpolated bilinearly.
+    """
+    footprint = np.float32(np.log2(pano_height / (np.pi * camera.focal))) + camera.footprint_log2()
+    shape = footprint.shape[::-1]
+    coarse = tuple(max(1, -(-n // _OFFSET_GRID)) for n in shape)
+    small_v = cv2.resize(v, coarse, interpolation=cv2.INTER_AREA)
+    latitude = (0.5 - (small_v + 0.5) / pano_height) * np.pi
+    small = cv2.resize(footprint, coarse, interpolation=cv2.INTER_AREA)
+    offset = small - sharpened_level(small, np.cos(latitude))
+    return footprint - cv2.resize(offset, shape, interpolation=cv2.INTER_LINEAR).reshape(
+        footprint.shape
+    )
 
 
-def sharpened_level(footprint):
-    """The level sampled for a footprint level: OFFSET_LOW finer below level 1, OFFSET_HIGH finer
-    from level 2 on, linear in between (monotonic: the slope is 1 - 0.25)."""
-    ramp = np.clip(np.asarray(footprint, np.float32) - np.float32(1.0), 0.0, 1.0)
-    return footprint - np.float32(OFFSET_LOW) - np.float32(OFFSET_HIGH - OFFSET_LOW) * ramp
+def sharpened_level(footprint, cos_latitude=1.0):
+    """The level sampled for a footprint level: finer by an offset interpolated between
+    OFFSET_KNOTS up to the first of SHARP_LATITUDES, by POLE_OFFSET from the second on, linear in
+    cos(latitude) between them (monotonic in the footprint: every slope of the offset is below
+    1)."""
+    footprint = np.asarray(footprint, np.float32)
+    offset = np.interp(footprint, *OFFSET_KNOTS).astype(np.float32) - np.float32(POLE_OFFSET)
+    full, none = np.cos(np.radians(SHARP_LATITUDES))
+    weight = np.clip((np.asarray(cos_latitude, np.float32) - none) / (full - none), 0.0, 1.0)
+    return footprint - np.float32(POLE_OFFSET) - offset * weight.astype(np.float32)
 
 
 def bilinear_equirect(
@@ -316,7 +345,7 @@ def levels_needed(cameras, pano_height: int) -> int:
     """Pyramid levels the views need, for the largest footprint of any of them (a pinhole
     view's is at its centre)."""
     peak = max(np.log2(pano_height / (np.pi * c.focal)) + c.footprint_peak_log2() for c in cameras)
-    return max(int(np.floor(sharpened_level(peak))) + 2, 2)
+    return max(int(np.floor(sharpened_level(peak, 0.0))) + 2, 2)
 
 
 def render_view(pyramid: Pyramid, camera: Camera, align: np.ndarray | None = None) -> np.ndarray:
@@ -329,13 +358,15 @@ def render_view(pyramid: Pyramid, camera: Camera, align: np.ndarray | None = Non
     """
     u, v = camera.equirect_coordinates(pyramid.width, pyramid.height, align)
     top = len(pyramid.levels) - 1
-    level = np.clip(footprint_level(camera, pyramid.height), 0.0, top - 1e-3)
+    level = np.clip(footprint_level(camera, pyramid.height, v), 0.0, top - 1e-3)
     first, last = int(np.floor(level.min())), int(np.floor(level.max()))
     v_range = float(v.min()), float(v.max())
     if first == last:  # every pixel between the same two levels (most views)
-        below, above = (_sample_level(pyramid, m, u, v, v_range) for m in (first, first + 1))
+        below = _sample_level(pyramid, first, u, v, v_range)
         level -= np.float32(first)
-        return _blend(below, above, level)
+        if not level.any():  # every pixel on the level itself (magnified views, at level 0)
+            return below
+        return _blend(below, _sample_level(pyramid, first + 1, u, v, v_range), level)
     lowest = np.floor(level)
     shape = (camera.height, camera.width, pyramid.channels)
     below, above = (
@@ -345,12 +376,12 @@ def render_view(pyramid: Pyramid, camera: Camera, align: np.ndarray | None = Non
     for m in range(first, last + 2):
         as_below, as_above = lowest == m, lowest == m - 1  # pixels using level m as either
         users = (as_below | as_above).astype(np.uint8)
-        box = _bounding_box(users)
-        # only the rows those pixels read are latitude-compensated (the box's others are unused)
-        low, high = cv2.minMaxLoc(v[box], users[box])[:2]
-        sample = _sample_level(pyramid, m, u[box], v[box], (low, high))
-        for target, used in ((below, as_below), (above, as_above)):
-            cv2.copyTo(sample, used[box].astype(np.uint8), target[box])
+        for box in _covering_boxes(users):
+            # only the rows those pixels read are latitude-compensated (the box's others unused)
+            low, high = cv2.minMaxLoc(v[box], users[box])[:2]
+            sample = _sample_level(pyramid, m, u[box], v[box], (low, high))
+            for target, used in ((below, as_below), (above, as_above)):
+                cv2.copyTo(sample, used[box].astype(np.uint8), target[box])
     return _blend(below, above, (level - lowest).astype(np.float32))
 
 
@@ -371,9 +402,24 @@ def _sample_level(
     return bilinear_equirect(image, map_x, map_y, y_range)
 
 
-def _bounding_box(mask: np.ndarray) -> tuple[slice, slice]:
-    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-    return slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1)
+def _covering_boxes(mask: np.ndarray) -> list[tuple[slice, slice]]:
+    """Boxes that together cover the set pixels of mask: per band of _BOX_ROWS rows, the bounding
+    box of each run of columns with set pixels (runs less than _BOX_ROWS apart are merged).
+
+    A level whose pixels form the corners of a view is sampled over those corners only, not over
+    the whole view that their bounding box would be.
+    """
+    boxes = []
+    for start in range(0, mask.shape[0], _BOX_ROWS):
+        band = mask[start : start + _BOX_ROWS]
+        columns = np.flatnonzero(band.any(axis=0))
+        if not len(columns):
+            continue
+        breaks = np.flatnonzero(np.diff(columns) > _BOX_ROWS)
+        for first, last in zip(columns[np.r_[0, breaks + 1]], columns[np.r_[breaks, -1]]):
+            rows = np.flatnonzero(band[:, first : last + 1].any(axis=1))
+            boxes.append((slice(start + rows[0], start + rows[-1] + 1), slice(first, last + 1)))
+    return boxes
 
 
 def render_views(image: np.ndarray, cameras, align: np.ndarray | None = None):
