@@ -17,17 +17,20 @@ number of views sample it:
   1 / (f |d_c|) and its radial extent 1 / (f |d_c|^2); through a lens, as the distortion scales
   them: `Camera.footprint_log2`); it picks a continuous pyramid level per pixel, a little finer
   than the footprint (`sharpened_level`), and the two nearest levels are sampled bilinearly
-  (wrapping at the seam, interpolating across the poles) and blended.
+  (wrapping at the seam, interpolating across the poles) and blended; a view whose pixels all
+  lie on one level (a magnified view, on level 0) takes one lookup per pixel.
 
 A level's filter is about as wide as a Gaussian of standard deviation 0.85-0.95 of its pixel
-(the same half-amplitude frequency, bilinear lookup included), wider than the box a sensor pixel integrates (0.29 of the footprint: the supersampled
-reference `supersampled_view`). Sampling finer levels trades that blur against aliasing; blends
-with level 0, which is not prefiltered, leak aliasing sooner than blends of two Gaussian levels,
-so the offset is smaller while level 0 takes part: 0.15 of a level up to a footprint level of
-0.9, 0.25 at level 1, rising to 0.5 at level 2 (`OFFSET_KNOTS`). With the half-band levels these
-keep 2- and 3-pixel checkerboards and 1-pixel stripes near a pole flat (pixel std < 8 of 255;
-bilinear: 99); larger offsets below footprint level 0.9 would sharpen narrow views but leak the
-stripes near a pole.
+(the same half-amplitude frequency, bilinear lookup included), wider than the box a sensor pixel
+integrates (0.29 of the footprint: the supersampled reference `supersampled_view`). Sampling
+finer levels trades that blur against aliasing (`OFFSET_KNOTS`): 0.15 of a level for footprints
+up to one panorama pixel, rising to 0.55 just below two pixels, where views blend level 0 and
+level 1 (narrow views: the sharper, the closer to the reference); 0.25 at two pixels, where level
+0, which is not prefiltered, would leak 2- and 3-pixel checkerboards; rising to 0.5 at four
+pixels and beyond, between Gaussian levels. Level 0's latitude compensation is only as wide as its
+bilinear lookup, too narrow for stretched rows, so the offset falls to POLE_OFFSET (0.15) between
+30 and 45 degrees of latitude (SHARP_LATITUDES), or 1-pixel stripes near a pole would leak. The
+checkerboards and the stripes stay flat (pixel std < 8 of 255; bilinear: 99).
 So the filter of every output pixel follows its footprint: no aliasing on fine texture, little
 blur on coarse texture, no seam, no pole artefact.
 """
@@ -55,7 +58,7 @@ _BAND_ROWS = 256  # output rows per downsampling band: bounds temporary memory
 _BLOCK_ROWS = 32  # latitude compensation is done lazily in blocks of this many rows
 _FFT_SIGMA = 8.0  # rows blurred wider than this (px) use an exact circular FFT blur
 _SIGMA_STEP = 2.0**0.25  # rows whose blur differs by less than this ratio share one filter
-_MIN_SIGMA = 0.25  # narrower row blurs are below what bilinear sampling already does
+_MIN_SIGMA = 0.4  # narrower row blurs are below the blur of a bilinear lookup itself (0.41 px)
 _SKIP = -(10**6)  # group code of rows left alone
 _MIN_SHIFT = 0.01  # rows whose centroid is off by less (in pixels) are not recentred
 
@@ -284,19 +287,19 @@ def footprint_level(camera: Camera, pano_height: int, v: np.ndarray) -> np.ndarr
     pinhole, `Camera.footprint_log2` through a lens) measured in panorama pixels (pi / H radians
     each), sharpened by an offset that depends on it and on the latitude of its panorama row v.
 
-    The offset varies slowly across a view: it is computed on a grid _OFFSET_GRID times coarser
-    and interpolated bilinearly.
+    The offset varies slowly across a view: in views of at least 32 x _OFFSET_GRID pixels it is
+    computed every _OFFSET_GRID pixels and interpolated bilinearly.
     """
     footprint = np.float32(np.log2(pano_height / (np.pi * camera.focal))) + camera.footprint_log2()
-    shape = footprint.shape[::-1]
-    coarse = tuple(max(1, -(-n // _OFFSET_GRID)) for n in shape)
-    small_v = cv2.resize(v, coarse, interpolation=cv2.INTER_AREA)
-    latitude = (0.5 - (small_v + 0.5) / pano_height) * np.pi
-    small = cv2.resize(footprint, coarse, interpolation=cv2.INTER_AREA)
-    offset = small - sharpened_level(small, np.cos(latitude))
-    return footprint - cv2.resize(offset, shape, interpolation=cv2.INTER_LINEAR).reshape(
-        footprint.shape
+    if min(footprint.shape) < 32 * _OFFSET_GRID:
+        return sharpened_level(footprint, np.cos(equirect_row_latitude(v, pano_height)))
+    grid = (slice(_OFFSET_GRID // 2, None, _OFFSET_GRID),) * 2
+    small = footprint[grid]
+    offset = small - sharpened_level(small, np.cos(equirect_row_latitude(v[grid], pano_height)))
+    up = cv2.resize(
+        offset.astype(np.float32), footprint.shape[::-1], interpolation=cv2.INTER_LINEAR
     )
+    return footprint - up.reshape(footprint.shape)
 
 
 def sharpened_level(footprint, cos_latitude=1.0):
@@ -343,7 +346,7 @@ def bilinear_equirect(
 
 def levels_needed(cameras, pano_height: int) -> int:
     """Pyramid levels the views need, for the largest footprint of any of them (a pinhole
-    view's is at its centre)."""
+    view's is at its centre) with the smallest offset (POLE_OFFSET)."""
     peak = max(np.log2(pano_height / (np.pi * c.focal)) + c.footprint_peak_log2() for c in cameras)
     return max(int(np.floor(sharpened_level(peak, 0.0))) + 2, 2)
 
@@ -353,8 +356,8 @@ def render_view(pyramid: Pyramid, camera: Camera, align: np.ndarray | None = Non
 
     Every pixel blends the two pyramid levels around its footprint level. Footprints change
     smoothly across a view (a pinhole's shrink away from its centre), so a view spans two or
-    three levels; each level is sampled only over the bounding box of the pixels that use it,
-    and compensated only over the rows they read.
+    three levels; each level is sampled only over boxes covering the pixels that use it (often
+    the view's corners or its centre), and compensated only over the rows they read.
     """
     u, v = camera.equirect_coordinates(pyramid.width, pyramid.height, align)
     top = len(pyramid.levels) - 1
