@@ -160,12 +160,12 @@ def test_recipe_views_of_a_photo_are_closer_to_the_sensor_reference_than_area_re
     assert ours_db >= area_db + 1.0, (ours_db, area_db)
 
 
-def recipe_views_and_references(minification, seed):
-    """Three recipe cameras (roll, pitch U[-45, 45] deg) at a minification, 256-pixel crops of a
-    2048 x 1024 copy of PHOTO (the recipe's 512 of 4096 x 2048, halved): ours, plain bilinear,
-    GeoCalib's area resize and the 8x8 supersampled reference."""
-    image = cv2.resize(read_panorama(PHOTO).rgb, (2048, 1024), interpolation=cv2.INTER_AREA)
-    height, size = image.shape[0], 256
+def recipe_views_and_references(minification, seed, width=2048, size=256):
+    """Three recipe cameras (roll, pitch U[-45, 45] deg) at a minification, size-pixel crops of a
+    width-pixel copy of PHOTO (by default the recipe's 512 of 4096 x 2048, halved): ours, plain
+    bilinear, GeoCalib's area resize and the 8x8 supersampled reference."""
+    image = cv2.resize(read_panorama(PHOTO).rgb, (width, width // 2), interpolation=cv2.INTER_AREA)
+    height = image.shape[0]
     vfov = 2 * np.arctan(minification * np.pi * size / (2 * height))
     rng = np.random.default_rng(seed)
     cameras = [
@@ -177,7 +177,8 @@ def recipe_views_and_references(minification, seed):
     views = {
         "ours": list(render_views(image.copy(), cameras)),
         "bilinear": [
-            renderer.bilinear_equirect(image, *c.equirect_coordinates(2048, 1024)) for c in cameras
+            renderer.bilinear_equirect(image, *c.equirect_coordinates(width, height))
+            for c in cameras
         ],
         "area": [
             renderer.bilinear_equirect(small, *c.equirect_coordinates(2 * target, target))
@@ -199,6 +200,19 @@ def test_wide_recipe_views_of_a_photo_are_closer_to_the_sensor_reference_than_bi
         for name, rendered in views.items()
     }
     assert db["ours"] >= max(db["bilinear"], db["area"]), db
+
+
+@pytest.mark.skipif(not PHOTO.is_file(), reason="shared panoramas absent")
+def test_narrow_views_of_a_sharp_photo_are_closer_to_the_sensor_reference_than_bilinear_and_area():
+    """The recipe's geometry at 8192 x 4096 (512-pixel crops), scaled to 96-pixel crops of a
+    sharp 1536 x 768 copy: vfov 40 deg, footprints of 1.3-1.9 panorama pixels, where views blend
+    the full-resolution level with level 1."""
+    views, reference = recipe_views_and_references(1.85, seed=7, width=1536, size=96)
+    db = {
+        name: np.mean([psnr(v, r) for v, r in zip(rendered, reference)])
+        for name, rendered in views.items()
+    }
+    assert db["ours"] >= max(db["bilinear"], db["area"]) + 1.0, db
 
 
 def test_supersampled_view_averages_lookups_spread_over_each_pixel():
