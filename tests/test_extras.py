@@ -168,6 +168,7 @@ def test_every_optional_module_has_its_extra_and_no_pins():
         ("plots", ["report", "--out", "{out}", "--html", "{tmp}/report.html"]),
         ("puffin", ["export", "--layout", "puffin", "--out", "{out}", "--dest", "{tmp}/puffin"]),
         ("s3", ["run", "--pano-dir", "s3://bucket/panoramas", "--out", "{tmp}/out"]),
+        ("gcs", ["run", "--pano-dir", "{out}/../panoramas", "--out", "gs://bucket/out"]),
     ],
 )
 def test_a_command_needing_a_missing_extra_names_it_in_one_line(

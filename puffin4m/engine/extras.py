@@ -18,6 +18,7 @@ EXTRAS = {
     "matplotlib": "plots",
     "torch": "puffin",
     "s3fs": "s3",
+    "gcsfs": "gcs",
 }
 """Each optional top-level module -> the extra that installs it."""
 

@@ -26,7 +26,7 @@ from typing import IO, Any
 from puffin4m.engine.errors import BadArguments, MissingExtra
 from puffin4m.engine.extras import require
 
-_DRIVERS = {"s3": "s3fs", "s3a": "s3fs"}
+_DRIVERS = {"s3": "s3fs", "s3a": "s3fs", "gs": "gcsfs", "gcs": "gcsfs"}
 """The fsspec drivers that are extras of puffin4m's, by URL scheme."""
 
 
