@@ -273,3 +273,18 @@ def test_an_export_to_s3_is_the_local_export(s3, s3_run, reference, config_path,
     tars = [key for key in expected if key.endswith(".tar")]
     assert tars and all(exported[key] == expected[key] for key in tars)
     assert Store(dest).read(f"{STATE_DIR}/published.json") is not None  # its record, last
+
+
+def test_a_report_and_a_preview_of_an_s3_out_are_written_to_s3(s3, s3_run, config_path, tmp_path):
+    out, _, _ = s3_run
+    page, sheet = f"s3://{BUCKET}/pages/report.html", f"s3://{BUCKET}/pages/sheet.jpg"
+    for command in (["report", "--html", page], ["preview", "--sheet", sheet, "--n", "4"]):
+        result = s3_cli(
+            s3, *command, "--out", out, "--config", config_path, "--work-dir", tmp_path / "staging",
+            timeout=600,
+        )  # fmt: skip
+        assert result.returncode == 0, result.stderr[-3000:]
+    pages = store_tree(f"s3://{BUCKET}/pages")
+    assert pages["report.html"].lstrip().lower().startswith(b"<!doctype html")
+    assert pages["sheet.jpg"][:3] == b"\xff\xd8\xff"  # a JPEG
+    assert "sheet-cross_view.jpg" in pages  # the sheets beside it

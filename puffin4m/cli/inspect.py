@@ -10,7 +10,14 @@ from pathlib import Path
 import click
 
 from puffin4m.cli.app import main
-from puffin4m.cli.options import config_option, resolve_out, staged, work_dir_option
+from puffin4m.cli.options import (
+    config_option,
+    file_destination,
+    resolve_out,
+    staged,
+    work_dir_option,
+)
+from puffin4m.engine import storage
 from puffin4m.engine.errors import MissingInput
 
 sheet_count_option = click.option(
@@ -27,12 +34,12 @@ sheet_seed_option = click.option(
 
 
 def _out_and_file(
-    argument: str | None, out: str | None, file: Path | None
-) -> tuple[str | Path | None, Path | None]:
+    argument: str | None, out: str | None, file: str | None
+) -> tuple[str | Path | None, str | None]:
     """The output folder (a path or a URL) and the file to write. `OUT --out FILE` (OUT as the
     argument) names the file with --out; otherwise --out is the output folder."""
     if argument is not None and out is not None and file is None and out != argument:
-        out, file = argument, Path(out)
+        out, file = argument, out
     return resolve_out(out, argument, required=True, exists=True), file
 
 
@@ -42,8 +49,7 @@ def _out_and_file(
 @work_dir_option
 @click.option(
     "--sheet",
-    type=click.Path(dir_okay=False, path_type=Path),
-    help="Sheet image (default OUT/report/sheet.jpg); the cross-view and photography "
+    help="Sheet image, a path or a URL (default OUT/report/sheet.jpg); the cross-view and photography "
     "sheets go beside it as <name>-cross_view.jpg and <name>-photography.jpg.",
 )
 @config_option(
@@ -57,14 +63,14 @@ def preview(out_argument, out, work_dir, sheet, config, count, seed):
     from puffin4m.inspect.preview import write_sheets
 
     given, sheet = _out_and_file(out_argument, out, sheet)
-    with staged(given, work_dir, write=True) as out:
+    with staged(given, work_dir, write=True) as out, file_destination(sheet) as local:
         written = write_sheets(
-            out, sheet or out / "report" / "sheet.jpg", count, seed, config.render.vocabulary
+            out, local or out / "report" / "sheet.jpg", count, seed, config.render.vocabulary
         )
     if not written:
         raise MissingInput(f"nothing to preview in {out}: no rendered views yet")
     for path in written:
-        click.echo(path)
+        click.echo(storage.sibling(sheet, path.name) if storage.is_url(sheet or "") else path)
 
 
 @main.command()
@@ -73,8 +79,7 @@ def preview(out_argument, out, work_dir, sheet, config, count, seed):
 @work_dir_option
 @click.option(
     "--html",
-    type=click.Path(dir_okay=False, path_type=Path),
-    help="HTML file (default OUT/report/report.html).",
+    help="HTML file, a path or a URL (default OUT/report/report.html).",
 )
 @config_option("Pipeline config (TOML) the run used: its sampling ranges are drawn.")
 @sheet_count_option
@@ -85,6 +90,6 @@ def report(out_argument, out, work_dir, html, config, count, seed):
     from puffin4m.inspect.report import write_report
 
     given, html = _out_and_file(out_argument, out, html)
-    with staged(given, work_dir, write=True) as out:
-        page = write_report(out, html or out / "report" / "report.html", config, count, seed)
-    click.echo(page)
+    with staged(given, work_dir, write=True) as out, file_destination(html) as local:
+        page = write_report(out, local or out / "report" / "report.html", config, count, seed)
+    click.echo(html or page)

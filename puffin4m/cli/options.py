@@ -12,6 +12,7 @@ import dataclasses
 import functools
 import math
 import os
+import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -89,6 +90,20 @@ def destination(dest: str | Path) -> Iterator[Path]:
         return
     with mirror.destination(str(dest)) as folder:
         yield folder
+
+
+@contextmanager
+def file_destination(target: str | Path | None) -> Iterator[Path | None]:
+    """The local path a command writes a file (and the files it puts beside it) to: the path
+    given, or one in a temporary folder whose files are uploaded beside a URL when the command
+    ends without an error. None when no file is given."""
+    if target is None or not storage.is_url(target):
+        yield None if target is None else storage.local_path(target)
+        return
+    with tempfile.TemporaryDirectory(prefix="puffin4m-file-") as folder:
+        yield Path(folder) / storage.base_name(target)
+        for path in sorted(Path(folder).iterdir()):
+            storage.upload(path, str(storage.sibling(target, path.name)))
 
 
 def out_folder(required: bool = True, exists: bool = False, writes: bool = True) -> Callable:

@@ -142,6 +142,12 @@ def local_copy(location: str | os.PathLike) -> Iterator[Path]:
         os.unlink(name)
 
 
+def upload(local: Path, url: str) -> None:
+    """Write a local file's bytes to a URL (one request: the key appears whole)."""
+    fs, path = filesystem(url)
+    fs.put_file(str(local), path)
+
+
 def sibling(location: str | os.PathLike, name: str) -> str | Path:
     """The location of a file named `name` in the same folder."""
     if is_url(location):
