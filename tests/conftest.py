@@ -1,6 +1,8 @@
 """Shared fixtures and helpers: the optional real panoramas in ../shared/panoramas, whole-run
 helpers, and the byte comparison of output folders."""
 
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -14,6 +16,16 @@ def shared_panoramas() -> Path:
     if not SHARED_PANORAMAS.is_dir():
         pytest.skip(f"{SHARED_PANORAMAS} is absent")
     return SHARED_PANORAMAS
+
+
+def puffin4m_command(*args) -> list[str]:
+    """The command line of `python -m puffin4m ARGS` in this interpreter."""
+    return [sys.executable, "-m", "puffin4m", *map(str, args)]
+
+
+def cli(*args, **kwargs) -> subprocess.CompletedProcess:
+    """`python -m puffin4m ARGS`, run to the end, its output captured as text."""
+    return subprocess.run(puffin4m_command(*args), capture_output=True, text=True, **kwargs)
 
 
 def run_on_synthetic_panoramas(tmp_path_factory, config_text: str, seeds: tuple[int, int]):

@@ -16,8 +16,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import test_pipeline
-from conftest import assert_same_files
-from test_pipeline import _free_port, cli
+from conftest import assert_same_files, cli
+from test_pipeline import _free_port
 
 from puffin4m.engine.chunks import MANIFEST
 from puffin4m.engine.lease import STATE_DIR, StoreLease

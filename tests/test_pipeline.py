@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import webdataset as wds
-from conftest import assert_same_tree
+from conftest import assert_same_tree, cli, puffin4m_command
 
 from puffin4m import pipeline
 from puffin4m.engine.config import load_config
@@ -73,15 +73,6 @@ def pano_dir(tmp_path_factory):
 
 GOOD = {f"{kind}_{seed}" for kind in ("room", "outdoor") for seed in range(3)}
 BAD = {"truncated.jpg", "empty.png", "noise.jpg", "notes.png", "square.png"}
-
-
-def cli(*args, **kwargs):
-    return subprocess.run(
-        [sys.executable, "-m", "puffin4m", *map(str, args)],
-        capture_output=True,
-        text=True,
-        **kwargs,
-    )
 
 
 @pytest.fixture(scope="module")
@@ -287,20 +278,17 @@ def test_an_existing_ray_cluster_gives_the_same_bytes(
 
 def test_killed_runs_resume_to_the_same_bytes(tmp_path, pano_dir, config_path, reference):
     rng = np.random.default_rng(0)
-    command = [
-        sys.executable,
-        "-m",
-        "puffin4m",
+    command = puffin4m_command(
         "run",
         "--pano-dir",
-        str(pano_dir),
+        pano_dir,
         "--out",
-        str(tmp_path),
+        tmp_path,
         "--config",
-        str(config_path),
+        config_path,
         "--workers",
         "2",
-    ]
+    )
     kills = 0
     for delay in rng.uniform(1.0, 6.0, 4):
         process = subprocess.Popen(

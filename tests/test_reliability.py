@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import assert_same_tree
+from conftest import assert_same_tree, cli, puffin4m_command
 
 from puffin4m import pipeline
 from puffin4m.engine import lease, pool
@@ -45,15 +45,6 @@ heldout_fraction = 0.0
 [shards]
 max_samples = 5
 """
-
-
-def cli(*args, **kwargs):
-    return subprocess.run(
-        [sys.executable, "-m", "puffin4m", *map(str, args)],
-        capture_output=True,
-        text=True,
-        **kwargs,
-    )
 
 
 def one_error_line(result) -> str:
@@ -304,18 +295,15 @@ def test_a_lease_half_written_by_a_killed_run_is_removed_by_the_next_holder(tmp_
 def test_two_runs_started_together_never_crash_and_give_one_runs_bytes(tmp_path, config_path):
     panos = write_panoramas(tmp_path / "panos", count=4, width=1024)
     out, fresh = tmp_path / "out", tmp_path / "fresh"
-    command = [
-        sys.executable,
-        "-m",
-        "puffin4m",
+    command = puffin4m_command(
         "run",
         "--pano-dir",
-        str(panos),
+        panos,
         "--out",
-        str(out),
+        out,
         "--config",
-        str(config_path),
-    ]
+        config_path,
+    )
     runs = [
         subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         for _ in range(2)
@@ -424,20 +412,17 @@ def _wait_for_workers(process: subprocess.Popen, count: int, timeout: float = 60
 def test_a_run_whose_worker_is_killed_finishes_and_retry_failed_completes_it(tmp_path, config_path):
     panos = write_panoramas(tmp_path / "panos", count=6, width=1024)
     out, fresh = tmp_path / "out", tmp_path / "fresh"
-    command = [
-        sys.executable,
-        "-m",
-        "puffin4m",
+    command = puffin4m_command(
         "run",
         "--pano-dir",
-        str(panos),
+        panos,
         "--out",
-        str(out),
+        out,
         "--config",
-        str(config_path),
+        config_path,
         "--workers",
         "2",
-    ]
+    )
     process = subprocess.Popen(
         command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
     )
