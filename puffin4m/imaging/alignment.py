@@ -26,9 +26,14 @@ rotation making it upright.
    a sea horizon or a far shoreline is a circle of constant latitude on the sphere (a great
    circle for the sea, a slightly smaller one for a shore some way off), whose axis is the up
    direction whatever its dip. Points along the long segments that run along a candidate circle
-   vote for it (skimage.measure.ransac over circles through three points); the winner must have
-   a small dip and span a wide range of azimuth. A rival circle of comparable support with another
-   axis makes it doubtful, as a rival family of near-vertical lines makes the vertical.
+   vote for it (skimage.measure.ransac over circles through pairs of segments); the winner must
+   have a small dip and span a wide range of azimuth. Segments find the circle, pixels place it:
+   at every azimuth about its axis the strongest edge across it (a derivative of Gaussian of the
+   full-resolution grey panorama, peak to a sub-sample) within a band of its latitude is
+   located, and the plane through the strong edges is fitted by weighted least squares (weights:
+   edge strength and a Cauchy weight of the distance from the circle), in shrinking bands. A
+   rival circle of comparable support with another axis makes it doubtful, as a rival family of
+   near-vertical lines makes the vertical.
 5. The sign (up, not down) is the one within 90 degrees of the panorama's own up, the only use of
    its own frame: tilts of 90 degrees or more are not recovered. R_align (d_world = R_align @
    d_pano, docs/conventions.md) is the smallest rotation taking the estimated up to world up:
@@ -49,8 +54,13 @@ import numpy as np
 from skimage.measure import ransac
 
 from puffin4m.engine.config import AlignConfig
-from puffin4m.geometry.camera import WORLD_UP, Camera, equirect_directions
-from puffin4m.imaging.renderer import render_views
+from puffin4m.geometry.camera import (
+    WORLD_UP,
+    Camera,
+    direction_to_equirect,
+    equirect_directions,
+)
+from puffin4m.imaging.renderer import bilinear_equirect, render_views
 
 METHOD = "lsd-sphere-vp"  # the vertical from vanishing points of line segments
 HORIZON_METHOD = "horizon-circle"  # the axis of a horizon circle of constant latitude
@@ -92,6 +102,12 @@ HORIZON_COVER_BIN = np.deg2rad(10.0)  # azimuth bins the span is counted in
 HORIZON_MIN_SEGMENTS = 8  # segments a horizon is made of, at least
 HORIZON_RIVAL = np.deg2rad(2.0)  # circles whose axes differ by more than this are rivals
 HORIZON_TRIALS = 1000  # RANSAC samples (seeded: the estimate is deterministic)
+HORIZON_EDGE_BANDS = np.deg2rad([0.5, 0.35, 0.25, 0.2])  # half-widths of the edge searches
+HORIZON_COLUMNS = 1024  # azimuths about the circle's axis at which its edge is located
+HORIZON_STEP = 0.5  # spacing of the samples across the edge, panorama pixels
+HORIZON_EDGE_SIGMA = 2.0  # scale of the derivative of Gaussian across the edge, samples
+HORIZON_MIN_EDGE = 0.25  # columns whose edge is weaker than this share of the strong ones are out
+HORIZON_CORRELATION = np.deg2rad(1.0)  # edge positions closer than this err alike
 MAX_TILT = np.deg2rad(75.0)  # horizon axes tried lie this close to the panorama's own up
 
 
@@ -471,7 +487,104 @@ def fit_circle(
     return model, np.isin(np.arange(len(data)), owner[inliers])
 
 
-def find_horizon(segments: Segments, appearance: np.ndarray | None) -> Horizon | None:
+def circle_frame(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors completing `axis` to a right-handed orthonormal frame."""
+    first = np.cross(axis, np.eye(3)[np.argmin(np.abs(axis))])
+    first /= np.linalg.norm(first)
+    return first, np.cross(axis, first)
+
+
+def edge_derivative(profiles: np.ndarray, sigma: float) -> np.ndarray:
+    """Derivative of Gaussian (scale `sigma` samples) along the rows of (K, J) profiles."""
+    t = np.arange(-int(np.ceil(3 * sigma)), int(np.ceil(3 * sigma)) + 1, dtype=float)
+    kernel = -t * np.exp(-0.5 * (t / sigma) ** 2)
+    kernel /= np.abs(kernel @ t)  # a unit step gives a unit peak
+    return cv2.sepFilter2D(
+        profiles.astype(np.float32),
+        cv2.CV_32F,
+        kernel[::-1].copy(),
+        np.ones(1),
+        borderType=cv2.BORDER_REPLICATE,
+    )
+
+
+def horizon_edges(
+    grey: np.ndarray, axis: np.ndarray, offset: float, band: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where the strongest edge across the circle {axis . p = offset} lies, within `band` of
+    its latitude, at each of HORIZON_COLUMNS azimuths about `axis`: the sub-sample peak of the
+    derivative of the grey (H, W) panorama across the circle (a parabola through the largest
+    sample and its neighbours). Returns the edge directions (K, 3) and their strengths (K,), 0
+    where the peak is at the ends of the band (the edge, if any, is outside it)."""
+    height, width = grey.shape
+    step = HORIZON_STEP * np.pi / height
+    margin = int(np.ceil(HORIZON_EDGE_SIGMA))
+    half = max(band, (2 * margin + 2) * step)  # wide enough for a peak inside the margins
+    latitude = np.arcsin(offset) + np.arange(-half, half + step / 2, step)
+    azimuth = np.arange(HORIZON_COLUMNS) * (2 * np.pi / HORIZON_COLUMNS)
+    first, second = circle_frame(axis)
+    ring = np.cos(azimuth)[:, None] * first + np.sin(azimuth)[:, None] * second
+    rays = np.cos(latitude)[None, :, None] * ring[:, None] + np.sin(latitude)[None, :, None] * axis
+    u, v = direction_to_equirect(rays, width, height)
+    profiles = bilinear_equirect(
+        grey[..., None], u.astype(np.float32), v.astype(np.float32)
+    ).reshape(u.shape)
+    slope = np.abs(edge_derivative(profiles, HORIZON_EDGE_SIGMA))
+    peak = np.argmax(slope[:, margin:-margin], axis=1) + margin
+    rows = np.arange(len(peak))
+    before, at, after = (slope[rows, peak + k] for k in (-1, 0, 1))
+    curvature = before - 2 * at + after
+    shift = np.where(curvature < 0, 0.5 * (before - after) / np.minimum(curvature, -1e-12), 0.0)
+    edge = latitude[peak] + np.clip(shift, -0.5, 0.5) * step
+    inside = (peak > margin) & (peak < slope.shape[1] - margin - 1)
+    points = np.cos(edge)[:, None] * ring + np.sin(edge)[:, None] * axis
+    return points, np.where(inside, at, 0.0)
+
+
+def fit_plane(
+    points: np.ndarray, weights: np.ndarray, towards: np.ndarray
+) -> tuple[np.ndarray, float, float]:
+    """The weighted least-squares plane {axis . p = offset} through points (K, 3), its axis
+    signed like `towards`, and the curvature of the fit along its weakest direction (the second
+    eigenvalue of the weighted scatter, per unit weight)."""
+    total = weights.sum()
+    centre = weights @ points / total
+    centred = points - centre
+    values, vectors = np.linalg.eigh((centred * weights[:, None]).T @ centred / total)
+    axis = vectors[:, 0] * np.sign(vectors[:, 0] @ towards)
+    return axis, float(centre @ axis), float(values[1])
+
+
+def refine_horizon(
+    grey: np.ndarray, circle: Circle
+) -> tuple[np.ndarray, float, float, np.ndarray, np.ndarray]:
+    """The circle fitted again to the edge it follows in the full-resolution panorama, in the
+    shrinking HORIZON_EDGE_BANDS about it: a least-squares plane through the edge points of the
+    columns (horizon_edges) whose edge is strong, each weighted by its strength and a Cauchy
+    weight of its distance from the circle at half the band (segments find the circle, the
+    pixels place it). Returns the axis, the offset, the standard deviation of the axis along its
+    least certain direction, and the directions (K, 3) and inlier mask (K,) of the last pass."""
+    axis, offset = circle.axis, circle.offset
+    points, weights, curvature = np.zeros((0, 3)), np.zeros(0), 0.0
+    for band in HORIZON_EDGE_BANDS:
+        points, strength = horizon_edges(grey, axis, offset, band)
+        strong = strength >= HORIZON_MIN_EDGE * np.percentile(strength, 90)
+        if strong.sum() < 3:
+            break
+        residual = points @ axis - offset
+        weights = np.where(strong, strength / (1.0 + (residual / np.sin(band / 2)) ** 2), 0.0)
+        axis, offset, curvature = fit_plane(points, weights, axis)
+    inliers = weights > 0
+    residual = np.abs(points[inliers] @ axis - offset)
+    spread = 1.4826 * np.median(residual) if inliers.any() else np.inf
+    independent = inliers.sum() * (2 * np.pi / HORIZON_COLUMNS) / HORIZON_CORRELATION
+    uncertainty = spread / np.sqrt(max(curvature * independent, 1e-300))
+    return axis, offset, float(uncertainty), points, inliers
+
+
+def find_horizon(
+    segments: Segments, grey: np.ndarray, appearance: np.ndarray | None
+) -> Horizon | None:
     """The horizon circle of the long segments that could lie along one (see the module
     docstring), or None: no circle near the equator of an axis within MAX_TILT of the panorama's
     up and AGREEMENT of the appearance vertical (a curved rail or an arch is a circle too), or one
@@ -497,12 +610,7 @@ def find_horizon(segments: Segments, appearance: np.ndarray | None) -> Horizon |
     cover = bins.size * HORIZON_COVER_BIN
     if cover < HORIZON_MIN_COVER:
         return None
-    # the axis' standard deviation: the robust spread of the points off the plane over the root
-    # of the plane fit's curvature in its weakest direction, counting each segment as two
-    # independent points (points along one segment share its error)
-    centred = points - points.mean(axis=0)
-    curvature = np.linalg.eigvalsh(centred.T @ centred)[1] * 2 * inliers.sum() / len(points)
-    spread = 1.4826 * np.median(np.abs(points @ axis - circle.offset))
+    axis, offset, uncertainty, _, _ = refine_horizon(grey, circle)
     support = float(long.lengths[inliers].sum())
     rival = fit_circle(data[~inliers], long.lengths[~inliers], appearance)
     rival_support = 0.0
@@ -510,11 +618,11 @@ def find_horizon(segments: Segments, appearance: np.ndarray | None) -> Horizon |
         rival_support = float(long.lengths[~inliers][rival[1]].sum())
     return Horizon(
         axis,
-        float(np.arcsin(circle.offset)),
+        float(np.arcsin(offset)),
         float(cover),
         int(inliers.sum()),
         support,
-        float(spread / np.sqrt(max(curvature, 1e-300))),
+        uncertainty,
         rival_support / support,
     )
 
@@ -620,10 +728,10 @@ def from_lines(segments: Segments, appearance: np.ndarray | None, settings: Alig
 
 
 def from_horizon(
-    segments: Segments, appearance: np.ndarray | None, settings: AlignConfig
+    segments: Segments, grey: np.ndarray, appearance: np.ndarray | None, settings: AlignConfig
 ) -> Gravity:
     """The up direction as the axis of the horizon circle (module docstring, step 4)."""
-    horizon = find_horizon(segments, appearance)
+    horizon = find_horizon(segments, grey, appearance)
     if horizon is None:
         return no_structure("no horizon circle", len(segments), method=HORIZON_METHOD)
     confidence, sigma = confidence_of(HORIZON_METHOD, horizon.uncertainty, horizon.rival_share)
@@ -641,12 +749,13 @@ def from_horizon(
 def estimate_gravity(rgb: np.ndarray, settings: AlignConfig = AlignConfig()) -> Gravity:
     """Gravity of one (H, W, 3) uint8 panorama: from its vertical lines, else from its horizon,
     else "no_structure" with both reasons (the confidence is the better attempt's)."""
-    segments = detect_segments(analysis_grey(rgb, settings.analysis_width))
+    grey = analysis_grey(rgb, settings.analysis_width)
+    segments = detect_segments(grey)
     appearance = appearance_vertical(appearance_thumbnail(rgb))
     lines = from_lines(segments, appearance, settings)
     if lines.status == "ok":
         return lines
-    horizon = from_horizon(segments, appearance, settings)
+    horizon = from_horizon(segments, grey, appearance, settings)
     if horizon.status == "ok":
         return horizon
     best = max(lines, horizon, key=lambda g: g.confidence)
