@@ -202,6 +202,18 @@ def test_a_horizon_circle_aligns_a_scene_without_lines(dip):
     assert gravity.vertical_lines >= alignment.HORIZON_MIN_SEGMENTS
 
 
+def test_the_horizon_edge_brings_a_circle_half_a_degree_off_to_within_0_02_degrees():
+    """Segments find the horizon roughly, its edge in the pixels places it: a circle whose axis
+    is 0.5 degrees off the up of a lake's far shore (at -1.1 degrees) is refitted to it."""
+    grey = alignment.analysis_grey(sky_over_ground(2048, TRUE_UP, -1.1, seed=3), 2048)
+    off = rot_x(0.5 * DEG) @ TRUE_UP
+    circle = alignment.Circle(off, float(np.sin(-1.1 * DEG)))
+    axis, offset, uncertainty, _, inliers = alignment.refine_horizon(grey, circle)
+    assert angle_deg(axis, TRUE_UP) < 0.02
+    assert math.degrees(math.asin(offset)) == pytest.approx(-1.1, abs=0.02)
+    assert inliers.mean() > 0.9 and uncertainty < 0.01 * DEG
+
+
 def test_min_confidence_selects_by_the_confidence():
     image = sky_over_ground(2048, TRUE_UP, 0.0, seed=3)
     gravity = alignment.estimate_gravity(image)
