@@ -108,6 +108,7 @@ HORIZON_STEP = 0.5  # spacing of the samples across the edge, panorama pixels
 HORIZON_EDGE_SIGMA = 2.0  # scale of the derivative of Gaussian across the edge, samples
 HORIZON_MIN_EDGE = 0.25  # columns whose edge is weaker than this share of the strong ones are out
 HORIZON_CORRELATION = np.deg2rad(1.0)  # edge positions closer than this err alike
+HORIZON_LINE_AGREEMENT = np.deg2rad(5.0)  # a horizon this far from the line vertical is refused
 MAX_TILT = np.deg2rad(75.0)  # horizon axes tried lie this close to the panorama's own up
 
 
@@ -688,8 +689,11 @@ def upright(
     )
 
 
-def from_lines(segments: Segments, appearance: np.ndarray | None, settings: AlignConfig) -> Gravity:
-    """The vertical from the vanishing points (module docstring, steps 2-3)."""
+def line_vertical(
+    segments: Segments, appearance: np.ndarray | None
+) -> tuple[np.ndarray, float, int, float] | str:
+    """The vertical of the vanishing points (module docstring, steps 2-3): its direction, standard
+    deviation, number of segments and the rival's share; or why there is none."""
     points = [p for p in vanishing_points(segments) if np.isfinite(p.uncertainty)]
     candidates = vertical_candidates(points, appearance)
     if not candidates:
@@ -699,7 +703,7 @@ def from_lines(segments: Segments, appearance: np.ndarray | None, settings: Alig
             if points
             else "no vanishing point"
         )
-        return no_structure(f"{found} ({len(segments)} segments)", len(segments))
+        return f"{found} ({len(segments)} segments)"
     vertical, rivals = candidates[0], candidates[1:]
     direction, uncertainty, count = refine_vertical(segments, vertical.direction)
     rival_share = 0.0
@@ -709,6 +713,17 @@ def from_lines(segments: Segments, appearance: np.ndarray | None, settings: Alig
         if lean < LEANING:  # leaning families put the vertical somewhere between them, the
             # more likely away from the stronger one the closer their supports
             uncertainty = float(np.hypot(uncertainty, rival_share**2 * lean))
+    return direction, uncertainty, count, rival_share
+
+
+def from_lines(
+    segments: Segments, vertical: tuple[np.ndarray, float, int, float] | str, settings: AlignConfig
+) -> Gravity:
+    """The estimate from the line vertical (line_vertical), if it has enough segments and
+    confidence."""
+    if isinstance(vertical, str):
+        return no_structure(vertical, len(segments))
+    direction, uncertainty, count, rival_share = vertical
     confidence, sigma = confidence_of(METHOD, uncertainty, rival_share)
     if count < settings.min_lines:
         return no_structure(
@@ -728,12 +743,29 @@ def from_lines(segments: Segments, appearance: np.ndarray | None, settings: Alig
 
 
 def from_horizon(
-    segments: Segments, grey: np.ndarray, appearance: np.ndarray | None, settings: AlignConfig
+    segments: Segments,
+    grey: np.ndarray,
+    appearance: np.ndarray | None,
+    vertical: tuple[np.ndarray, float, int, float] | str,
+    settings: AlignConfig,
 ) -> Gravity:
-    """The up direction as the axis of the horizon circle (module docstring, step 4)."""
+    """The up direction as the axis of the horizon circle (module docstring, step 4), unless the
+    line vertical, too weak to stand alone but with HORIZON_MIN_SEGMENTS segments or more,
+    disagrees with it by more than HORIZON_LINE_AGREEMENT: the circle is then something else
+    (an arch, a curved railing), whose plane need not be level."""
     horizon = find_horizon(segments, grey, appearance)
     if horizon is None:
         return no_structure("no horizon circle", len(segments), method=HORIZON_METHOD)
+    if not isinstance(vertical, str) and vertical[2] >= HORIZON_MIN_SEGMENTS:
+        apart = np.arccos(min(1.0, abs(vertical[0] @ horizon.axis)))
+        if apart > HORIZON_LINE_AGREEMENT:
+            return no_structure(
+                f"the horizon circle is {np.degrees(apart):.1f} degrees from the vertical of "
+                f"{vertical[2]} segments",
+                len(segments),
+                horizon.segments,
+                method=HORIZON_METHOD,
+            )
     confidence, sigma = confidence_of(HORIZON_METHOD, horizon.uncertainty, horizon.rival_share)
     if confidence < settings.min_confidence:
         return no_structure(
@@ -752,10 +784,11 @@ def estimate_gravity(rgb: np.ndarray, settings: AlignConfig = AlignConfig()) -> 
     grey = analysis_grey(rgb, settings.analysis_width)
     segments = detect_segments(grey)
     appearance = appearance_vertical(appearance_thumbnail(rgb))
-    lines = from_lines(segments, appearance, settings)
+    vertical = line_vertical(segments, appearance)
+    lines = from_lines(segments, vertical, settings)
     if lines.status == "ok":
         return lines
-    horizon = from_horizon(segments, grey, appearance, settings)
+    horizon = from_horizon(segments, grey, appearance, vertical, settings)
     if horizon.status == "ok":
         return horizon
     best = max(lines, horizon, key=lambda g: g.confidence)
