@@ -583,6 +583,27 @@ def refine_horizon(
     return axis, offset, float(uncertainty), points, inliers
 
 
+def edge_strength(grey: np.ndarray, axis: np.ndarray, offset: float) -> float:
+    """How strong the edge along the circle {axis . p = offset} is: the median over all
+    HORIZON_COLUMNS azimuths of the edge strength in the narrowest band (0 where there is none),
+    so that both its contrast and its cover count."""
+    return float(np.median(horizon_edges(grey, axis, offset, HORIZON_EDGE_BANDS[-1])[1]))
+
+
+def refine_level(grey: np.ndarray, circle: Circle) -> tuple[np.ndarray, float, float]:
+    """The circle refined (refine_horizon) from two starts, the circle the segments found and
+    the great circle of its axis, and the one whose edge is stronger (edge_strength): segments
+    along a near edge below the horizon (a beach's waterline, a quarry's floor) otherwise hold
+    the fit on that lower, weaker level, which is less level than the sea or the far land above
+    it. Returns its axis and offset and its standard deviation, widened by half the angle
+    between the two fits (how far the estimate rests on the choice of level)."""
+    fits = [refine_horizon(grey, start)[:3] for start in (circle, Circle(circle.axis, 0.0))]
+    strength = [edge_strength(grey, axis, offset) for axis, offset, _ in fits]
+    axis, offset, uncertainty = fits[int(np.argmax(strength))]
+    lean = np.arccos(min(1.0, fits[0][0] @ fits[1][0]))
+    return axis, offset, float(np.hypot(uncertainty, lean / 2))
+
+
 def find_horizon(
     segments: Segments, grey: np.ndarray, appearance: np.ndarray | None
 ) -> Horizon | None:
@@ -611,7 +632,7 @@ def find_horizon(
     cover = bins.size * HORIZON_COVER_BIN
     if cover < HORIZON_MIN_COVER:
         return None
-    axis, offset, uncertainty, _, _ = refine_horizon(grey, circle)
+    axis, offset, uncertainty = refine_level(grey, circle)
     support = float(long.lengths[inliers].sum())
     rival = fit_circle(data[~inliers], long.lengths[~inliers], appearance)
     rival_support = 0.0
