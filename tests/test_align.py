@@ -4,6 +4,7 @@ panoramas, scenes without structure, and the stage (table, policy, resumability,
 import dataclasses
 import json
 import math
+import re
 
 import cv2
 import numpy as np
@@ -200,6 +201,17 @@ def test_a_horizon_circle_aligns_a_scene_without_lines(dip):
     assert angle_deg(gravity.up, TRUE_UP) < 0.1
     assert gravity.confidence >= AlignConfig().min_confidence
     assert gravity.vertical_lines >= alignment.HORIZON_MIN_SEGMENTS
+
+
+def test_a_circle_20_degrees_from_the_vertical_of_12_lines_is_not_the_horizon():
+    """An arch or a curved railing is a circle too: 12 vertical segments, too few to align by,
+    are enough to refuse a circle whose axis is 20 degrees from theirs."""
+    image = sky_over_ground(2048, rot_x(20 * DEG) @ TRUE_UP, 0.0, seed=3)
+    draw_family(image, TRUE_UP, 12, seed=1)
+    gravity = alignment.estimate_gravity(image, AlignConfig(min_confidence=0.0))
+    assert gravity.status == "no_structure" and gravity.up is None
+    apart = re.search(r"the horizon circle is ([0-9.]+) degrees from the vertical", gravity.reason)
+    assert apart and float(apart.group(1)) == pytest.approx(20.0, abs=1.0)
 
 
 def test_the_horizon_edge_brings_a_circle_half_a_degree_off_to_within_0_02_degrees():
