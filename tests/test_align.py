@@ -128,12 +128,17 @@ def test_scenes_without_structure_say_so(name):
     assert gravity.confidence < AlignConfig().min_confidence
 
 
-def sky_over_ground(width: int, up: np.ndarray, dip_deg: float = 0.0, seed: int = 0):
+def sky_over_ground(width: int, up: np.ndarray, dip_deg: float | tuple = 0.0, seed: int = 0):
     """A (width/2, width, 3) uint8 panorama: bright sky above the circle of latitude `dip_deg`
-    about `up` (in the panorama's frame), darker ground or water below, mild noise."""
+    about `up` (in the panorama's frame), darker ground or water below, mild noise. A tuple of
+    dips gives each of as many equal sectors of azimuth about `up` its own."""
     directions = equirect_directions(width, width // 2)
     latitude = np.degrees(np.arcsin(np.clip(directions @ up, -1.0, 1.0)))
-    sky = latitude > dip_deg
+    first, second = alignment.circle_frame(up)
+    azimuth = np.arctan2(directions @ second, directions @ first)
+    dips = np.atleast_1d(dip_deg)
+    sector = np.minimum(((azimuth + np.pi) / (2 * np.pi) * dips.size).astype(int), dips.size - 1)
+    sky = latitude > dips[sector]
     grey = np.where(sky, 190.0 + 0.4 * latitude, 90.0 - 0.2 * latitude)
     grey += np.random.default_rng(seed).normal(0.0, 2.0, grey.shape)
     grey = np.clip(grey, 0, 255).astype(np.uint8)
@@ -245,6 +250,21 @@ def test_the_alignments_row_names_the_method_of_its_estimate():
 def test_a_horizon_far_from_the_equator_is_not_taken():
     """A sky/ground edge 10 degrees below the equator is not a horizon (a ridge, a near shore)."""
     gravity = alignment.estimate_gravity(sky_over_ground(2048, TRUE_UP, -10.0, seed=3))
+    assert gravity.status == "no_structure" and "no horizon circle" in gravity.reason
+
+
+def test_an_edge_above_the_equator_is_not_a_horizon():
+    """A sky/ground edge a degree above the equator is a ridge or a tree line, not the sea's or
+    flat land's horizon, which dips below the horizontal."""
+    gravity = alignment.estimate_gravity(sky_over_ground(2048, TRUE_UP, 1.0, seed=3))
+    assert gravity.status == "no_structure" and "no horizon circle" in gravity.reason
+
+
+def test_a_horizon_broken_into_arcs_of_60_degrees_is_not_taken():
+    """Three arcs of 60 degrees on one level, between arcs a degree lower (near shores): the
+    edge of the circle is broken where the levels meet, short of HORIZON_MIN_RUN."""
+    image = sky_over_ground(2048, TRUE_UP, (0.0, -1.0) * 3, seed=3)
+    gravity = alignment.estimate_gravity(image, AlignConfig(min_confidence=0.0))
     assert gravity.status == "no_structure" and "no horizon circle" in gravity.reason
 
 

@@ -27,11 +27,13 @@ rotation making it upright.
    circle for the sea, a slightly smaller one for a shore some way off), whose axis is the up
    direction whatever its dip. Points along the long segments that run along a candidate circle
    vote for it (skimage.measure.ransac over circles through pairs of segments); the winner must
-   have a small dip and span a wide range of azimuth. Segments find the circle, pixels place it:
+   lie a little below its equator (or barely above: the sea's or flat land's horizon dips,
+   ridges and tree lines rise) and span a wide range of azimuth. Segments find the circle, pixels place it:
    at every azimuth about its axis the strongest edge across it (a derivative of Gaussian of the
    full-resolution grey panorama, peak to a sub-sample) within a band of its latitude is
    located, and the plane through the strong edges is fitted by weighted least squares (weights:
-   edge strength and a Cauchy weight of the distance from the circle), in shrinking bands. The
+   edge strength and a Cauchy weight of the distance from the circle), in shrinking bands; the
+   edge must follow the circle unbroken over a quarter of the azimuths at least. The
    fit starts twice, from the segments' circle and from the great circle of its axis (segments
    along a near edge, a beach's waterline, can hold it below a stronger sea horizon), and the
    stronger edge wins; half the angle between the two fits widens its uncertainty. A rival
@@ -101,10 +103,16 @@ HORIZON_MIN_SEGMENT = np.deg2rad(2.0)  # segments shorter than this do not vote 
 HORIZON_SPACING = np.deg2rad(0.5)  # points sampled along the segments that vote
 HORIZON_BAND = np.deg2rad(0.25)  # a point this close to a circle supports it
 HORIZON_TURN = np.deg2rad(1.0)  # a segment runs along a circle if its normal is this near the axis
-HORIZON_MAX_DIP = np.deg2rad(1.5)  # the horizon is at most this far below (or above) the equator
-HORIZON_MIN_COVER = np.deg2rad(120.0)  # azimuth range a horizon must span
+HORIZON_MAX_DIP = np.deg2rad(1.5)  # the horizon is at most this far below the equator
+# and at most this far above: the sea's or flat land's horizon dips below the horizontal, what
+# rises above it is a ridge or a tree line
+HORIZON_MAX_RISE = np.deg2rad(0.5)
+HORIZON_MIN_COVER = np.deg2rad(90.0)  # azimuth range the segments of a horizon must span
 HORIZON_COVER_BIN = np.deg2rad(10.0)  # azimuth bins the span is counted in
-HORIZON_MIN_SEGMENTS = 8  # segments a horizon is made of, at least
+HORIZON_MIN_RUN = np.deg2rad(90.0)  # azimuth range its edge must follow without a break
+HORIZON_RUN_GAP = 6  # columns (2 degrees) a run of the edge bridges
+HORIZON_MIN_SEGMENTS = 4  # segments a horizon is made of, at least
+HORIZON_LINE_MIN = 8  # line segments whose vertical a horizon must agree with
 HORIZON_RIVAL = np.deg2rad(2.0)  # circles whose axes differ by more than this are rivals
 HORIZON_TRIALS = 1000  # RANSAC samples (seeded: the estimate is deterministic)
 HORIZON_EDGE_BANDS = np.deg2rad([0.5, 0.35, 0.25, 0.2])  # half-widths of the edge searches
@@ -436,10 +444,10 @@ class Circle:
         return np.where(turn < abs(self.offset) + np.sin(HORIZON_TURN), off, 1.0)
 
     def plausible(self) -> bool:
-        """A horizon: near the equator of an axis within MAX_TILT of the panorama's own up."""
-        return abs(self.offset) < np.sin(HORIZON_MAX_DIP) and self.axis @ WORLD_UP > np.cos(
-            MAX_TILT
-        )
+        """A horizon: a little below the equator (or barely above) of an axis within MAX_TILT of
+        the panorama's own up."""
+        near = -np.sin(HORIZON_MAX_DIP) < self.offset < np.sin(HORIZON_MAX_RISE)
+        return near and self.axis @ WORLD_UP > np.cos(MAX_TILT)
 
 
 def sample_arcs(segments: Segments, spacing: float) -> tuple[np.ndarray, np.ndarray]:
@@ -595,18 +603,33 @@ def edge_strength(grey: np.ndarray, axis: np.ndarray, offset: float) -> float:
     return float(np.median(horizon_edges(grey, axis, offset, HORIZON_EDGE_BANDS[-1])[1]))
 
 
-def refine_level(grey: np.ndarray, circle: Circle) -> tuple[np.ndarray, float, float]:
+def refine_level(grey: np.ndarray, circle: Circle) -> tuple[np.ndarray, float, float, np.ndarray]:
     """The circle refined (refine_horizon) from two starts, the circle the segments found and
     the great circle of its axis, and the one whose edge is stronger (edge_strength): segments
     along a near edge below the horizon (a beach's waterline, a quarry's floor) otherwise hold
     the fit on that lower, weaker level, which is less level than the sea or the far land above
-    it. Returns its axis and offset and its standard deviation, widened by half the angle
-    between the two fits (how far the estimate rests on the choice of level)."""
-    fits = [refine_horizon(grey, start)[:3] for start in (circle, Circle(circle.axis, 0.0))]
-    strength = [edge_strength(grey, axis, offset) for axis, offset, _ in fits]
-    axis, offset, uncertainty = fits[int(np.argmax(strength))]
+    it. Returns its axis, offset, standard deviation (widened by half the angle between the two
+    fits: how far the estimate rests on the choice of level) and inlier mask (K,)."""
+    fits = [refine_horizon(grey, start) for start in (circle, Circle(circle.axis, 0.0))]
+    strength = [edge_strength(grey, axis, offset) for axis, offset, *_ in fits]
+    axis, offset, uncertainty, _, inliers = fits[int(np.argmax(strength))]
     lean = np.arccos(min(1.0, fits[0][0] @ fits[1][0]))
-    return axis, offset, float(np.hypot(uncertainty, lean / 2))
+    return axis, offset, float(np.hypot(uncertainty, lean / 2)), inliers
+
+
+def longest_run(inliers: np.ndarray, gap: int) -> int:
+    """Columns spanned by the longest run of a circular inlier mask (K,), bridging gaps of up to
+    `gap` columns."""
+    index = np.flatnonzero(inliers)
+    if index.size == 0:
+        return 0
+    step = np.diff(np.append(index, index[0] + inliers.size))  # to the next inlier, circularly
+    breaks = step > gap + 1
+    if not breaks.any():
+        return inliers.size
+    order = np.roll(np.arange(step.size), -(np.argmax(breaks) + 1))  # runs start after a break
+    run = np.concatenate([[0], np.cumsum(breaks[order][:-1])])
+    return int(np.bincount(run, np.where(breaks[order], 0, step[order])).max()) + 1
 
 
 def find_horizon(
@@ -616,7 +639,8 @@ def find_horizon(
     docstring), or None: no circle near the equator of an axis within MAX_TILT of the panorama's
     up and AGREEMENT of the appearance vertical (a curved rail or an arch is a circle too), or one
     spanning less than HORIZON_MIN_COVER of azimuth or made of fewer than HORIZON_MIN_SEGMENTS
-    segments."""
+    segments, or whose edge in the pixels (refine_level) runs unbroken over less than
+    HORIZON_MIN_RUN of azimuth (edges of several levels joined are broken where they meet)."""
     if appearance is None:
         return None
     long = segments.subset(
@@ -637,7 +661,10 @@ def find_horizon(
     cover = bins.size * HORIZON_COVER_BIN
     if cover < HORIZON_MIN_COVER:
         return None
-    axis, offset, uncertainty = refine_level(grey, circle)
+    axis, offset, uncertainty, edge = refine_level(grey, circle)
+    run = longest_run(edge, HORIZON_RUN_GAP) * (2 * np.pi / HORIZON_COLUMNS)
+    if run < HORIZON_MIN_RUN:
+        return None
     support = float(long.lengths[inliers].sum())
     rival = fit_circle(data[~inliers], long.lengths[~inliers], appearance)
     rival_support = 0.0
@@ -776,13 +803,13 @@ def from_horizon(
     settings: AlignConfig,
 ) -> Gravity:
     """The up direction as the axis of the horizon circle (module docstring, step 4), unless the
-    line vertical, too weak to stand alone but with HORIZON_MIN_SEGMENTS segments or more,
+    line vertical, too weak to stand alone but with HORIZON_LINE_MIN segments or more,
     disagrees with it by more than HORIZON_LINE_AGREEMENT: the circle is then something else
     (an arch, a curved railing), whose plane need not be level."""
     horizon = find_horizon(segments, grey, appearance)
     if horizon is None:
         return no_structure("no horizon circle", len(segments), method=HORIZON_METHOD)
-    if not isinstance(vertical, str) and vertical[2] >= HORIZON_MIN_SEGMENTS:
+    if not isinstance(vertical, str) and vertical[2] >= HORIZON_LINE_MIN:
         apart = np.arccos(min(1.0, abs(vertical[0] @ horizon.axis)))
         if apart > HORIZON_LINE_AGREEMENT:
             return no_structure(
