@@ -28,19 +28,20 @@ rotation making it upright.
    direction whatever its dip. Points along the long segments that run along a candidate circle
    vote for it (skimage.measure.ransac over circles through pairs of segments); the winner must
    lie a little below its equator (or barely above: the sea's or flat land's horizon dips,
-   ridges and tree lines rise) and span a wide range of azimuth. Segments find the circle, pixels place it:
-   at every azimuth about its axis the strongest edge across it (a derivative of Gaussian of the
-   full-resolution grey panorama, peak to a sub-sample) within a band of its latitude is
-   located, and the plane through the strong edges is fitted by weighted least squares (weights:
-   edge strength and a Cauchy weight of the distance from the circle), in shrinking bands; the
-   edge must follow the circle unbroken over a quarter of the azimuths at least. The
-   fit starts twice, from the segments' circle and from the great circle of its axis (segments
-   along a near edge, a beach's waterline, can hold it below a stronger sea horizon), and the
-   stronger edge wins; half the angle between the two fits widens its uncertainty. A rival
-   circle of comparable support with another axis makes it doubtful, as a rival family of
-   near-vertical lines makes the vertical; a circle more than HORIZON_LINE_AGREEMENT from the
-   vertical of a few line segments (too few to align by) is refused: an arch or a curved
-   railing is a circle too, in a plane that need not be level.
+   ridges and tree lines rise) and span a wide range of azimuth. Segments find the circle,
+   pixels place it: at every azimuth about its axis the strongest edge across it (a derivative
+   of Gaussian of the full-resolution grey panorama, peak to a sub-sample) within a band of its
+   latitude is located, and the plane through the strong edges is fitted by weighted least
+   squares (weights: edge strength and a Cauchy weight of the distance from the circle), in
+   shrinking bands. The fit starts twice, from the segments' circle and from the great circle
+   of its axis (segments along a near edge, a beach's waterline, can hold it below a stronger
+   sea horizon), and the stronger edge wins; half the angle between the two fits widens its
+   uncertainty. Its edge must follow the circle unbroken over a quarter of the azimuths (edges
+   of several levels joined into one circle break where they meet). A rival circle of
+   comparable support with another axis makes it doubtful, as a rival family of near-vertical
+   lines makes the vertical; a circle more than HORIZON_LINE_AGREEMENT from the vertical of a
+   few line segments (too few to align by) is refused: an arch or a curved railing is a circle
+   too, in a plane that need not be level.
 5. The sign (up, not down) is the one within 90 degrees of the panorama's own up, the only use of
    its own frame: tilts of 90 degrees or more are not recovered. R_align (d_world = R_align @
    d_pano, docs/conventions.md) is the smallest rotation taking the estimated up to world up:
