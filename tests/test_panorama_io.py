@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import os
 import pickle
 from pathlib import Path
@@ -21,7 +20,6 @@ from puffin4m.imaging.panorama_io import (
     encode_png,
     exposure_scale,
     exposure_statistics,
-    file_sha256,
     find_panoramas,
     mask_path_for,
     probe,
@@ -530,14 +528,6 @@ def test_encode_png_is_lossless(image):
         decoded = cv2.cvtColor(decoded, code)
     assert decoded.dtype == image.dtype
     np.testing.assert_array_equal(decoded, image)
-
-
-def test_file_sha256_streams_large_files(tmp_path):
-    data = np.random.default_rng(1).bytes(5 * 2**19 + 7)  # 2.5 MiB: several blocks, ragged end
-    (tmp_path / "blob").write_bytes(data)
-    (tmp_path / "empty").touch()
-    assert file_sha256(tmp_path / "blob") == hashlib.sha256(data).hexdigest()
-    assert file_sha256(tmp_path / "empty") == hashlib.sha256(b"").hexdigest()
 
 
 @pytest.mark.parametrize("ext", [".exr", ".tif"])

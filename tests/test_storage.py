@@ -2,12 +2,14 @@
 inputs listed, signed and read; units published files first and completion record last;
 only complete units fetched; one writer per OUT by a lease object."""
 
+import hashlib
 import json
 import os
 import time
 import uuid
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from puffin4m.engine import lease, mirror, storage
@@ -239,3 +241,11 @@ def test_a_held_store_lease_is_renewed(url, monkeypatch):
         first = json.loads(store.read(StoreLease.KEY))["expires"]
         time.sleep(0.5)
         assert json.loads(store.read(StoreLease.KEY))["expires"] > first
+
+
+def test_file_sha256_streams_large_files(tmp_path):
+    data = np.random.default_rng(1).bytes(5 * 2**19 + 7)  # 2.5 MiB: several blocks, ragged end
+    (tmp_path / "blob").write_bytes(data)
+    (tmp_path / "empty").touch()
+    assert storage.file_sha256(tmp_path / "blob") == hashlib.sha256(data).hexdigest()
+    assert storage.file_sha256(tmp_path / "empty") == hashlib.sha256(b"").hexdigest()

@@ -168,7 +168,7 @@ def align(pano, pano_dir, out, config, executor, shard, write_aligned):
     or every panorama of --pano-dir (or of an existing OUT/ingest table) into
     OUT/align/alignments.parquet, which render reads.
     """
-    from puffin4m.imaging.panorama_io import file_sha256
+    from puffin4m.engine.storage import file_sha256
     from puffin4m.stages import align as align_stage
     from puffin4m.stages.ingest import PANO_ID_HEX
 

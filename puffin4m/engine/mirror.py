@@ -40,7 +40,7 @@ from pathlib import Path
 from puffin4m.engine.atomic import atomic_directory, atomic_path, write_bytes
 from puffin4m.engine.errors import BadArguments
 from puffin4m.engine.lease import STATE_DIR, StoreLease
-from puffin4m.engine.storage import Store
+from puffin4m.engine.storage import Store, file_sha256
 
 MARK = "store.json"
 RECORDS = f"{STATE_DIR}/published"
@@ -84,11 +84,8 @@ def mirrored(path: Path) -> tuple[Path, Store] | None:
 
 @lru_cache(maxsize=4096)
 def _digest_of(path: str, size: int, mtime_ns: int) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
+    """A file's SHA-256, cached while its size and modification time stay the same."""
+    return file_sha256(path)
 
 
 def _digest(path: Path) -> str:

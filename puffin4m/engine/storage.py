@@ -142,6 +142,15 @@ def local_copy(location: str | os.PathLike) -> Iterator[Path]:
         os.unlink(name)
 
 
+def file_sha256(path: str | os.PathLike) -> str:
+    """Hex SHA-256 of a file's bytes, streamed in 1 MiB blocks (panoramas can be gigabytes)."""
+    digest = hashlib.sha256()
+    with open_input(path) as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
 def upload(local: Path, url: str) -> None:
     """Write a local file's bytes to a URL (one request: the key appears whole)."""
     fs, path = filesystem(url)

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import errno
 import functools
-import hashlib
 import math
 import os
 import resource
@@ -637,12 +636,3 @@ def _as_hwc(
             f"({allowed}), got shape {a.shape} dtype {a.dtype}"
         )
     return np.ascontiguousarray(a)
-
-
-def file_sha256(path: str | os.PathLike) -> str:
-    """Hex SHA-256 of a file's bytes, streamed in 1 MiB blocks (panoramas can be gigabytes)."""
-    digest = hashlib.sha256()
-    with storage.open_input(path) as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()

@@ -29,10 +29,10 @@ from puffin4m.engine import chunks, storage, tables
 from puffin4m.engine.errors import BadArguments, MissingInput
 from puffin4m.engine.layout import file_signature
 from puffin4m.engine.stage import Context, Stage, reason_kind
+from puffin4m.engine.storage import file_sha256
 from puffin4m.imaging.panorama_io import (
     PanoramaError,
     PanoramaLimits,
-    file_sha256,
     find_entries,
     mask_path_for,
     probe,
