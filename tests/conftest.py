@@ -10,6 +10,26 @@ import pytest
 SHARED_PANORAMAS = Path(__file__).resolve().parents[2] / "shared" / "panoramas"
 
 
+SMALL_RUN_CONFIG = """
+seed = 7
+[pipeline]
+chunk_digits = 1
+[ingest]
+min_height = 64
+[render]
+width = 96
+height = 64
+min_views = 4
+max_views = 4
+[split]
+heldout_fraction = 0.0
+[shards]
+max_samples = 5
+"""
+"""A whole run in seconds: 96x64 crops, 4 per panorama, one hex digit of chunks, every
+panorama in training, shards of 5 samples ([shards] last, so a test may add its keys)."""
+
+
 @pytest.fixture
 def shared_panoramas() -> Path:
     """The real panoramas folder; tests using it skip when it is absent."""

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import webdataset as wds
-from conftest import assert_same_tree, cli, puffin4m_command
+from conftest import SMALL_RUN_CONFIG, assert_same_tree, cli, puffin4m_command
 
 from puffin4m import pipeline
 from puffin4m.engine.config import load_config
@@ -27,23 +27,7 @@ from puffin4m.imaging.panorama_io import write_image
 from puffin4m.outputs.reader import camera_map_from_sample
 
 SCHEMA = Path(__file__).resolve().parents[1] / "schemas" / "sample.schema.json"
-CONFIG = """
-seed = 7
-[pipeline]
-chunk_digits = 1
-[ingest]
-min_height = 64
-[render]
-width = 96
-height = 64
-min_views = 4
-max_views = 4
-[split]
-heldout_fraction = 0.0
-[shards]
-max_samples = 5
-with_camera_maps = true
-"""
+CONFIG = SMALL_RUN_CONFIG + "with_camera_maps = true\n"
 
 
 @pytest.fixture(scope="module")

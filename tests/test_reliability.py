@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import assert_same_tree, cli, puffin4m_command
+from conftest import SMALL_RUN_CONFIG, assert_same_tree, cli, puffin4m_command
 
 from puffin4m import pipeline
 from puffin4m.engine import lease, pool
@@ -29,22 +29,7 @@ from puffin4m.engine.tables import read_table
 from puffin4m.imaging import synth
 from puffin4m.imaging.panorama_io import write_image
 
-CONFIG = """
-seed = 7
-[pipeline]
-chunk_digits = 1
-[ingest]
-min_height = 64
-[render]
-width = 96
-height = 64
-min_views = 4
-max_views = 4
-[split]
-heldout_fraction = 0.0
-[shards]
-max_samples = 5
-"""
+CONFIG = SMALL_RUN_CONFIG
 
 
 def one_error_line(result) -> str:
