@@ -5,14 +5,12 @@ perspective-field stage, distortion terms, and preview tiles with the curved hor
 import json
 import math
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import webdataset as wds
-from conftest import run_on_synthetic_panoramas
+from conftest import cli, run_on_synthetic_panoramas
 
 from puffin4m.engine.config import RenderConfig, load_config
 from puffin4m.engine.errors import ConfigError
@@ -244,19 +242,12 @@ def test_the_report_shows_the_lenses_of_a_distorted_run_only(distorted_run, tmp_
 
 def test_the_puffin_export_of_distorted_views_carries_their_lens(distorted_run, tmp_path):
     torch = pytest.importorskip("torch")
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "puffin4m",
-            "export",
-            "--layout",
-            "puffin",
-            str(distorted_run),
-            str(tmp_path / "puffin"),
-        ],
-        capture_output=True,
-        text=True,
+    result = cli(
+        "export",
+        "--layout",
+        "puffin",
+        distorted_run,
+        tmp_path / "puffin",
     )
     assert result.returncode == 0, result.stderr
     labels = {
@@ -287,21 +278,14 @@ def test_an_unknown_lens_is_one_error_line(tmp_path):
     panos.mkdir()
     write_image(panos / "room.jpg", synth.to_srgb8(synth.room(256, 1)))
     (tmp_path / "bad.toml").write_text(CONFIG.replace('"simple_divisional"]', '"fisheye"]'))
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "puffin4m",
-            "run",
-            "--pano-dir",
-            str(panos),
-            "--out",
-            str(tmp_path / "out"),
-            "--config",
-            str(tmp_path / "bad.toml"),
-        ],
-        capture_output=True,
-        text=True,
+    result = cli(
+        "run",
+        "--pano-dir",
+        panos,
+        "--out",
+        tmp_path / "out",
+        "--config",
+        tmp_path / "bad.toml",
     )
     assert result.returncode == 2
     assert result.stderr.strip().splitlines()[-1].startswith("Error: render.lens_models: unknown")

@@ -8,7 +8,6 @@ import logging
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -16,7 +15,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import test_pipeline
-from conftest import assert_same_files, cli
+from conftest import assert_same_files, cli, puffin4m_command
 from test_pipeline import _free_port
 
 from puffin4m.engine.chunks import MANIFEST
@@ -179,11 +178,10 @@ def test_a_killed_run_on_s3_resumes_to_the_same_bytes(
     rng = np.random.default_rng(1)
 
     def command(staging: Path) -> list[str]:
-        return [
-            sys.executable, "-m", "puffin4m", "run",
-            "--pano-dir", s3_panoramas, "--out", out, "--work-dir", str(staging),
-            "--config", str(config_path), "--workers", "2",
-        ]  # fmt: skip
+        return puffin4m_command(
+            "run", "--pano-dir", s3_panoramas, "--out", out, "--work-dir", staging,
+            "--config", config_path, "--workers", "2",
+        )  # fmt: skip
 
     # killed while publishing align's chunks, render's, the shards (from a fresh staging
     # folder, as on another machine) and then at a random moment

@@ -35,8 +35,6 @@ import json
 import math
 import os
 import re
-import subprocess
-import sys
 from glob import glob
 from pathlib import Path
 
@@ -46,6 +44,7 @@ import pytest
 
 pd = pytest.importorskip("pandas")
 torch = pytest.importorskip("torch")
+from conftest import cli  # noqa: E402
 from PIL import Image  # noqa: E402
 from test_benchmarks import CONFIG, make_out  # noqa: E402
 
@@ -496,38 +495,24 @@ def test_compat_puffin_gives_puffins_scorer_numbers(und_run, tmp_path):
 
 def test_strict_and_puffin_modes_differ_where_puffins_scorer_forgives(und_run, tmp_path):
     und, predictions = und_run
-    strict = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "puffin4m",
-            "eval",
-            "und",
-            "--gt",
-            str(und / "cameras.csv"),
-            "--pred",
-            str(predictions),
-            "--json",
-        ],
-        capture_output=True,
-        text=True,
+    strict = cli(
+        "eval",
+        "und",
+        "--gt",
+        und / "cameras.csv",
+        "--pred",
+        predictions,
+        "--json",
     )
-    compat = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "puffin4m",
-            "eval",
-            "und",
-            "--gt",
-            str(und / "cameras.csv"),
-            "--pred",
-            str(predictions),
-            "--compat",
-            "puffin",
-        ],
-        capture_output=True,
-        text=True,
+    compat = cli(
+        "eval",
+        "und",
+        "--gt",
+        und / "cameras.csv",
+        "--pred",
+        predictions,
+        "--compat",
+        "puffin",
     )
     assert strict.returncode == 0 and compat.returncode == 0, strict.stderr + compat.stderr
     strict_report = json.loads(strict.stdout)
@@ -546,22 +531,15 @@ def test_compat_puffin_without_any_matching_name_stops_in_one_line(und_run, tmp_
     und, _ = und_run
     other = tmp_path / "other.json"
     other.write_text(json.dumps([{"id": "elsewhere.jpg", "output_text": "0.1, 0.2, 0.3"}]))
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "puffin4m",
-            "eval",
-            "und",
-            "--gt",
-            str(und / "cameras.csv"),
-            "--pred",
-            str(other),
-            "--compat",
-            "puffin",
-        ],
-        capture_output=True,
-        text=True,
+    result = cli(
+        "eval",
+        "und",
+        "--gt",
+        und / "cameras.csv",
+        "--pred",
+        other,
+        "--compat",
+        "puffin",
     )
     assert result.returncode != 0 and len(result.stderr.strip().splitlines()) == 1
     assert result.stderr.startswith("Error: ") and "no prediction names an image" in result.stderr

@@ -305,20 +305,17 @@ def test_concurrent_shard_jobs_then_merge_give_one_runs_bytes(
     out = tmp_path / "out"
     jobs = [
         subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "puffin4m",
+            puffin4m_command(
                 "run",
                 "--pano-dir",
-                str(pano_dir),
+                pano_dir,
                 "--out",
-                str(out),
+                out,
                 "--config",
-                str(config_path),
+                config_path,
                 "--shard",
                 f"{index}/4",
-            ],
+            ),
             stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE,
             text=True,
@@ -429,20 +426,17 @@ def test_a_run_whose_worker_is_killed_finishes_and_retry_failed_completes_it(tmp
 def test_workers_exit_when_the_main_process_is_killed(tmp_path, config_path):
     panos = write_panoramas(tmp_path / "panos", count=6, width=1024)
     process = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "puffin4m",
+        puffin4m_command(
             "run",
             "--pano-dir",
-            str(panos),
+            panos,
             "--out",
-            str(tmp_path / "out"),
+            tmp_path / "out",
             "--config",
-            str(config_path),
+            config_path,
             "--workers",
             "2",
-        ],
+        ),
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
@@ -482,23 +476,16 @@ def test_a_panorama_too_big_for_memory_fails_alone(tmp_path, config_path):
     def cap_memory():
         resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
 
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "puffin4m",
-            "run",
-            "--pano-dir",
-            str(panos),
-            "--out",
-            str(out),
-            "--config",
-            str(config_path),
-            "--workers",
-            "2",
-        ],
-        capture_output=True,
-        text=True,
+    result = cli(
+        "run",
+        "--pano-dir",
+        panos,
+        "--out",
+        out,
+        "--config",
+        config_path,
+        "--workers",
+        "2",
         preexec_fn=cap_memory,
         timeout=600,
     )
