@@ -770,6 +770,29 @@ def test_a_killed_jobs_half_made_claim_is_cleaned(tmp_path):
     assert not (tmp_path / chunks.CLAIMS).exists()
 
 
+def test_a_killed_jobs_claim_on_a_chunk_it_finished_is_cleaned(tmp_path):
+    from puffin4m.engine import chunks
+    from puffin4m.engine.executor import Executor
+
+    planned = chunks.plan([("a1",)], 1, pano_id=lambda item: item[0])
+    chunks.run_chunks(
+        tmp_path,
+        planned,
+        lambda c: chunks.write_chunk(tmp_path, c, lambda tmp: None),
+        Executor(),
+        "t",
+    )
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
+    ).stdout.strip()
+    (tmp_path / chunks.CLAIMS).mkdir()
+    (tmp_path / chunks.CLAIMS / "a").write_text(
+        lease.owner_token().rsplit("_", 2)[0] + f"_{dead}_0"
+    )
+    assert chunks.run_chunks(tmp_path, planned, lambda chunk: None, Executor(), "test") == 0
+    assert not (tmp_path / chunks.CLAIMS).exists()
+
+
 def test_every_config_key_has_a_rule():
     import dataclasses
 

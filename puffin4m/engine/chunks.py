@@ -24,7 +24,12 @@ from pathlib import Path
 import pyarrow as pa
 
 from puffin4m.engine import tables
-from puffin4m.engine.atomic import atomic_directory, remove_temporaries, temporary_name
+from puffin4m.engine.atomic import (
+    atomic_directory,
+    is_temporary,
+    remove_temporaries,
+    temporary_name,
+)
 from puffin4m.engine.config import PipelineConfig
 from puffin4m.engine.errors import MissingInput
 from puffin4m.engine.executor import Executor
@@ -214,6 +219,19 @@ def _claim(folder: Path, chunk: Chunk) -> bool:
     return False
 
 
+def _remove_dead_claims(folder: Path) -> None:
+    """Drop the claims of jobs that died holding them (also on chunks they finished, which no
+    later job claims again)."""
+    claims = folder / CLAIMS
+    for path in sorted(claims.iterdir()) if claims.is_dir() else []:
+        try:
+            holder = path.read_text()
+        except (FileNotFoundError, IsADirectoryError):
+            continue
+        if not is_temporary(path) and not owner_alive(holder, folder):
+            path.unlink(missing_ok=True)
+
+
 def _release(folder: Path, chunks: list[Chunk]) -> None:
     """Drop this process's claims, and the claims folder once it is empty."""
     for chunk in chunks:
@@ -244,6 +262,7 @@ def run_chunks(
     folder.mkdir(parents=True, exist_ok=True)
     remove_temporaries(folder)
     remove_temporaries(folder / CLAIMS)
+    _remove_dead_claims(folder)
     todo = [
         c
         for c in chunks
