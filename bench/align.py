@@ -47,6 +47,9 @@ SYNTHETIC_TARGET = {"median": 0.2, "p95": 0.5}
 SET_WIDTH = 2048
 TILT_BINS = ((0, 15), (15, 30), (30, 45), (45, 60))
 TILT_LABELS = [f"{low}-{high}" for low, high in TILT_BINS]
+# built scenes are rooms, streets and squares: the indoor and built classes together, whose
+# equivariance must meet the target in every tilt bin
+STRUCTURED = "built+indoor"
 BUILT_TARGET = {"median": 0.1, "p90": 0.3}  # equivariance, degrees
 HORIZON_TARGET = 0.3  # degrees
 RELIABILITY_BINS = 5
@@ -219,9 +222,10 @@ def real_accuracy(quick: bool) -> dict:
         return {}
     rows, cells = [], {}
     groups = [(kind, b) for kind in CLASSES for b in range(len(TILT_BINS))]
-    groups += [(kind, None) for kind in CLASSES] + [("built+indoor", None)]
+    groups += [(kind, None) for kind in CLASSES]
+    groups += [(STRUCTURED, b) for b in range(len(TILT_BINS))] + [(STRUCTURED, None)]
     for kind, b in groups:
-        kinds = ("built", "indoor") if kind == "built+indoor" else (kind,)
+        kinds = ("built", "indoor") if kind == STRUCTURED else (kind,)
         chosen = [r for r in records if r["kind"] in kinds and (b is None or r["bin"] == b)]
         if not chosen:
             continue
@@ -251,9 +255,12 @@ def real_accuracy(quick: bool) -> dict:
                 ",".join(ABBREVIATIONS[m] for m in methods) or "-",
             ]
         )
-    structured = cells["built+indoor all"]
-    median_eq, p90_eq = structured["equivariance_median_p90"]
-    passed = median_eq <= BUILT_TARGET["median"] and p90_eq <= BUILT_TARGET["p90"]
+    structured = [cells[f"{STRUCTURED} {label}"] for label in TILT_LABELS + ["all"]]
+    passed = all(
+        cell["equivariance_median_p90"][0] <= BUILT_TARGET["median"]
+        and cell["equivariance_median_p90"][1] <= BUILT_TARGET["p90"]
+        for cell in structured
+    )
     print(
         table(
             [
@@ -276,8 +283,8 @@ def real_accuracy(quick: bool) -> dict:
         )
     )
     print(
-        f"built+indoor equivariance: median {median_eq:.3f}, p90 {p90_eq:.3f} deg: target "
-        f"median <= {BUILT_TARGET['median']}, p90 <= {BUILT_TARGET['p90']}: {verdict(passed)}"
+        f"{STRUCTURED} equivariance in every tilt bin and over all: target median <= "
+        f"{BUILT_TARGET['median']}, p90 <= {BUILT_TARGET['p90']}: {verdict(passed)}"
     )
     horizon = [r for r in records if r["kind"] == "horizon"]
     horizon_ok = [r["absolute_deg"] for r in horizon if r["status"] == "ok"]
