@@ -1,7 +1,7 @@
 """Anti-aliasing quality of the renderer on checkerboards (not timed).
 
-- Fine boards (8192x4096, 2- and 3-pixel squares): far above the crop's Nyquist limit, so a
-  correct low-pass leaves flat grey; the pixel standard deviation measures the aliasing left
+- Fine boards (8192x4096, 2- and 3-pixel squares): above the crop's Nyquist limit (the 3-px
+  board only just), so a correct low-pass leaves flat grey; the pixel standard deviation measures the aliasing left
   (ours: target <= 8; plain bilinear remap: about 85). The 2-px board's squares line up
   with the pyramid's first 2x2 average, which turns them into exact grey, so the 3-px board,
   which does not line up, is the harder check.
@@ -9,6 +9,14 @@
   contrast; the 5th-to-95th percentile spread over 255 is the contrast kept (target >= 90%).
 Views: 512x512, vfov 60 deg, roll 0, yaw 0, at pitch 0 and at pitch 60 deg (where rows are
 stretched by 1/cos(lat) and a filter that ignores latitude over- or under-blurs).
+
+The sweep over vfov shows where the boards stop being image content: a board of s-pixel squares
+has its lowest frequency at 1/(2s) cycle per panorama pixel along both axes, which a crop whose
+pixel spans a footprint of F panorama pixels resolves while F < s (vfov below about 43 degrees for
+the 2-px board at 8192, 61 for the 3-px one). Above that a correct low-pass leaves flat grey;
+just below it any practical filter, and the sensor-like supersampled reference most of all (a box
+leaks), keeps some of the board. Not a target: the trade between sharpness (render_sharpness) and
+aliasing, shown per vfov for ours, the reference and plain bilinear.
 """
 
 from __future__ import annotations
@@ -18,7 +26,7 @@ import math
 import numpy as np
 
 from puffin4m.geometry.camera import Camera
-from puffin4m.imaging.renderer import render_views
+from puffin4m.imaging.renderer import render_views, supersampled_view
 from puffin4m.imaging.synth import checkerboard
 
 from .common import table, verdict
@@ -31,6 +39,7 @@ PITCHES_DEG = (0.0, 60.0)
 VFOV_DEG = 60.0
 MAX_STD = 8.0
 MIN_CONTRAST = 0.90
+SWEEP_VFOV_DEG = (40, 45, 50, 55, 60, 70, 80)
 
 
 def run() -> dict:
@@ -44,13 +53,65 @@ def run() -> dict:
     }
     results = [_scores(renders, index, pitch) for index, pitch in enumerate(PITCHES_DEG)]
     print(_table(results))
+    print()
+    sweep = _sweep()
+    print(_sweep_table(sweep))
     return {
         "board_width": BOARD_WIDTH,
         "vfov_deg": VFOV_DEG,
         "max_std": MAX_STD,
         "min_contrast": MIN_CONTRAST,
         "views": results,
+        "sweep": sweep,
     }
+
+
+def _sweep() -> list[dict]:
+    """Pixel std of every fine board, per pitch and vfov of SWEEP_VFOV_DEG: ours, the
+    supersampled reference, plain bilinear."""
+    rows = []
+    for square in FINE:
+        board = checkerboard(BOARD_WIDTH, square)
+        for pitch in PITCHES_DEG:
+            cameras = [
+                Camera(0.0, math.radians(pitch), 0.0, math.radians(v), CROP_SIZE, CROP_SIZE)
+                for v in SWEEP_VFOV_DEG
+            ]
+            ours = list(render_views(board.copy(), cameras))
+            for vfov, camera, view in zip(SWEEP_VFOV_DEG, cameras, ours):
+                rows.append(
+                    {
+                        "square_px": square,
+                        "pitch_deg": pitch,
+                        "vfov_deg": vfov,
+                        "footprint_px": BOARD_WIDTH / (2 * math.pi * camera.focal),
+                        "std_ours": _std(view),
+                        "std_reference": _std(supersampled_view(board, camera)),
+                        "std_bilinear": _std(bilinear(board, camera)),
+                    }
+                )
+    return rows
+
+
+def _sweep_table(sweep: list[dict]) -> str:
+    rows = [
+        [
+            f"{r['square_px']} px",
+            f"{r['pitch_deg']:g}",
+            f"{r['vfov_deg']}",
+            f"{r['footprint_px']:.2f}",
+            f"{r['std_ours']:.2f}",
+            f"{r['std_reference']:.2f}",
+            f"{r['std_bilinear']:.2f}",
+        ]
+        for r in sweep
+    ]
+    title = (
+        f"checkerboard std by vfov ({CROP_SIZE}x{CROP_SIZE} views of {BOARD_WIDTH}x"
+        f"{BOARD_WIDTH // 2} boards; footprint: panorama pixels per crop pixel at the centre)"
+    )
+    headers = ["board", "pitch deg", "vfov deg", "footprint", "ours", "reference", "bilinear"]
+    return table(headers, rows, title)
 
 
 def _views(board: np.ndarray, cameras: list[Camera]) -> dict[str, list[np.ndarray]]:
