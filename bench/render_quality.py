@@ -1,10 +1,11 @@
 """Anti-aliasing quality of the renderer on checkerboards (not timed).
 
 - Fine boards (8192x4096, 2- and 3-pixel squares): above the crop's Nyquist limit (the 3-px
-  board only just), so a correct low-pass leaves flat grey; the pixel standard deviation measures the aliasing left
-  (ours: target <= 8; plain bilinear remap: about 85). The 2-px board's squares line up
-  with the pyramid's first 2x2 average, which turns them into exact grey, so the 3-px board,
-  which does not line up, is the harder check.
+  board only just), so a correct low-pass leaves flat grey; the pixel standard deviation
+  measures the aliasing left (ours: target <= 8; plain bilinear remap: about 85). The 2-px
+  board's squares line up with the pyramid's first 2x2 average, and its half-band smoothing
+  turns the 1-px board that leaves into exact grey, so the 3-px board, which does not line up,
+  is the harder check.
 - Coarse board (64-pixel squares): well below the limit, so a correct filter keeps the
   contrast; the 5th-to-95th percentile spread over 255 is the contrast kept (target >= 90%).
 Views: 512x512, vfov 60 deg, roll 0, yaw 0, at pitch 0 and at pitch 60 deg (where rows are
