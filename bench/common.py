@@ -21,15 +21,27 @@ REPO_DIR = BENCH_DIR.parent
 CACHE_DIR = BENCH_DIR / ".cache"  # derived inputs (e.g. upscaled panoramas), gitignored
 RESULTS_DIR = BENCH_DIR / "results"  # <section>.json, gitignored
 
-# Thread pools that must be limited to one thread *before* numpy / OpenCV are imported; the
-# runner sets these first thing, and subprocesses inherit them.
-THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
+# Settings that must be made *before* numpy / OpenCV are imported; the runner sets these first
+# thing, and subprocesses inherit them:
+# - every thread pool limited to one thread;
+# - numpy's advice to back large arrays with transparent huge pages turned off. Where the kernel
+#   compacts memory to find huge pages at fault time (defrag "madvise"), a fault stalls for as
+#   long as memory is fragmented, here by the bench's own panorama-sized workers, so a method's
+#   time would depend on what ran before it: the renderer's 8192-wide trial measured 31 ms per
+#   crop in its first round and 80 in the next ten. Plain pages cost every method about the
+#   same few percent and keep timings about the code.
+TIMING_ENV = {
+    "OMP_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "NUMEXPR_NUM_THREADS": "1",
+    "NUMPY_MADVISE_HUGEPAGE": "0",
+}
 
 
-def pin_thread_env() -> None:
-    """Ask every BLAS/OpenMP pool for one thread (only effective before those libraries load)."""
-    for name in THREAD_ENV:
-        os.environ[name] = "1"
+def timing_env() -> None:
+    """Set TIMING_ENV (only effective before those libraries load)."""
+    os.environ.update(TIMING_ENV)
 
 
 def pin_threads() -> None:

@@ -3,9 +3,9 @@
     .venv/bin/python bench/run.py [--only NAME] [--quick]
 
 Each section prints fixed-width tables and returns its results, written to
-bench/results/<name>.json. Timings are per core (every library pinned to one thread) and
-compared only within one run; nothing here asserts a timing. The exit status is nonzero only
-when a section crashes.
+bench/results/<name>.json. Timings are per core (every library pinned to one thread, on plain
+memory pages: bench.common.TIMING_ENV) and compared only within one run; nothing here asserts
+a timing. The exit status is nonzero only when a section crashes.
 """
 
 from __future__ import annotations
@@ -21,9 +21,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # `bench` as a package
 
-from bench.common import pin_thread_env
+from bench.common import timing_env
 
-pin_thread_env()
+timing_env()
 
 # name -> module with run(quick: bool) -> dict; imported lazily, so one section's missing
 # dependency cannot break the others
