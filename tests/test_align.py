@@ -23,6 +23,7 @@ from puffin4m.geometry.camera import (
     equirect_directions,
     gravity_in_camera,
     rot_x,
+    rot_y,
 )
 from puffin4m.imaging import alignment, synth
 from puffin4m.imaging.panorama_io import read_panorama, write_image
@@ -191,6 +192,33 @@ def test_two_leaning_vertical_families_are_no_structure():
     assert gravity.confidence < AlignConfig().min_confidence
 
 
+def segment_family(direction, count, seed):
+    """`count` segments whose great circles pass through `direction`, 3-8 degrees long, with
+    midpoints at least 30 degrees from it."""
+    rng = np.random.default_rng(seed)
+    middle = rng.normal(size=(8 * count, 3))
+    middle /= np.linalg.norm(middle, axis=1, keepdims=True)
+    middle = middle[np.abs(middle @ direction) < math.cos(30 * DEG)][:count]
+    normals = np.cross(middle, direction)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    return alignment.Segments(normals, rng.uniform(3, 8, count) * DEG, middle)
+
+
+def test_rival_families_doubt_the_vertical_together():
+    """A vertical family of 60 segments and two other families 15 and 20 degrees away, 25 each:
+    neither alone takes half the confidence, together they do."""
+    about_z = lambda angle: rot_y(math.pi / 2) @ rot_x(angle) @ rot_y(-math.pi / 2)
+    vertical = segment_family(WORLD_UP, 60, seed=1)
+    first = segment_family(rot_x(15 * DEG) @ WORLD_UP, 25, seed=2)
+    second = segment_family(about_z(20 * DEG) @ WORLD_UP, 25, seed=3)
+    for rivals, status in (([first], "ok"), ([second], "ok"), ([first, second], "no_structure")):
+        segments = alignment.Segments.concatenate([vertical, *rivals])
+        found = alignment.line_vertical(segments, WORLD_UP)
+        gravity = alignment.from_lines(segments, found, AlignConfig())
+        assert gravity.status == status, (len(rivals), gravity.confidence)
+        assert math.degrees(math.acos(min(1.0, abs(found[0] @ WORLD_UP)))) < 0.05
+
+
 def test_too_few_vertical_lines_are_no_structure():
     image = sky_over_ground(1024, TRUE_UP, -15.0)
     draw_family(image, TRUE_UP, 12, seed=1)
@@ -340,6 +368,14 @@ def test_a_second_run_does_nothing_and_a_lost_chunk_is_redone(aligned_out):
     (chunk / "manifest.json").unlink()  # as if the run had been killed while writing it
     assert run_stage("align", out, CONFIG)["chunks_run"] == 1
     assert tables.read_table(Layout(out).alignments_table).equals(before)
+
+
+def test_a_new_estimator_version_redoes_the_alignments(aligned_out, monkeypatch):
+    out, _ = aligned_out
+    monkeypatch.setattr(alignment, "VERSION", alignment.VERSION + "-next")
+    assert run_stage("align", out, CONFIG)["chunks_run"] > 0
+    rows, _ = rows_by_file(out)
+    assert {row["method_version"] for row in rows} == {alignment.VERSION}
 
 
 def test_write_aligned_redoes_chunks_without_upright_copies(aligned_out):

@@ -49,7 +49,8 @@ rotation making it upright.
 
 Each estimate has a confidence: the probability that its error is below TOLERANCE, for a Gaussian
 error of the fitted standard deviation (widened by a floor for what the fit cannot see), times 1 -
-the rival's support over its own. Estimates below `min_confidence` are "no_structure".
+the rivals' support over its own (all the other vertical candidates; the best other circle).
+Estimates below `min_confidence` are "no_structure".
 """
 
 from __future__ import annotations
@@ -72,7 +73,7 @@ from puffin4m.imaging.renderer import bilinear_equirect, render_views
 
 METHOD = "lsd-sphere-vp"  # the vertical from vanishing points of line segments
 HORIZON_METHOD = "horizon-circle"  # the axis of a horizon circle of constant latitude
-VERSION = "2.0"
+VERSION = "2.1"
 
 # (yaw, pitch) / pi of the six cube-face views
 CUBE_FACES = ((0.0, 0.0), (0.5, 0.0), (1.0, 0.0), (1.5, 0.0), (0.0, 0.5), (0.0, -0.5))
@@ -714,7 +715,7 @@ def appearance_thumbnail(rgb: np.ndarray) -> np.ndarray:
 def confidence_of(method: str, uncertainty: float, rival_share: float) -> tuple[float, float]:
     """(confidence, calibrated standard deviation) of an estimate: the fitted standard deviation
     widened by the method's floor, the probability that a 2-D Gaussian error of that deviation
-    is below TOLERANCE, times 1 - the rival's share."""
+    is below TOLERANCE, times 1 - the rivals' share."""
     sigma = float(np.hypot(uncertainty, UNCERTAINTY_FLOOR[method]))
     precision = 1.0 - np.exp(-0.5 * (TOLERANCE / sigma) ** 2)
     return float(precision * max(0.0, 1.0 - rival_share)), sigma
@@ -747,7 +748,8 @@ def line_vertical(
     segments: Segments, appearance: np.ndarray | None
 ) -> tuple[np.ndarray, float, int, float] | str:
     """The vertical of the vanishing points (module docstring, steps 2-3): its direction, standard
-    deviation, number of segments and the rival's share; or why there is none."""
+    deviation, number of segments and the rivals' share (the support of every other vanishing
+    point within AGREEMENT of the appearance vertical, over its own); or why there is none."""
     points = [p for p in vanishing_points(segments) if np.isfinite(p.uncertainty)]
     candidates = vertical_candidates(points, appearance)
     if not candidates:
@@ -760,13 +762,15 @@ def line_vertical(
         return f"{found} ({len(segments)} segments)"
     vertical, rivals = candidates[0], candidates[1:]
     direction, uncertainty, count = refine_vertical(segments, vertical.direction)
-    rival_share = 0.0
     if rivals:
-        rival_share = rivals[0].support / vertical.support
+        share = rivals[0].support / vertical.support
         lean = np.arccos(min(1.0, abs(rivals[0].direction @ direction)))
         if lean < LEANING:  # leaning families put the vertical somewhere between them, the
             # more likely away from the stronger one the closer their supports
-            uncertainty = float(np.hypot(uncertainty, rival_share**2 * lean))
+            uncertainty = float(np.hypot(uncertainty, share**2 * lean))
+    # every other family where the appearance allows the vertical could be it: together they
+    # doubt it, though none might alone (an old room's walls, door and furniture, each leaning)
+    rival_share = sum(p.support for p in rivals) / vertical.support
     return direction, uncertainty, count, rival_share
 
 

@@ -172,6 +172,7 @@ def plan(layout: Layout, config: PipelineConfig) -> list[chunks.Chunk]:
             c.items,
             chunks.fingerprint(
                 VERSION,
+                alignment.VERSION,
                 config.align,
                 config.limits,
                 config.tonemap,
