@@ -85,8 +85,9 @@ def interleaved(
     that only ever runs that code: one trial's allocations cannot change another's speed
     through the shared heap. That matters here: these methods allocate panorama-sized arrays,
     whose first-touch page faults depend on what glibc kept from earlier frees (its mmap
-    threshold adapts to them); the renderer runs 2.4x slower when every large array is
-    freshly mapped. Trials must be picklable (module-level functions, functools.partial).
+    threshold adapts to them); on plain pages (TIMING_ENV) the renderer runs 1.4x slower at
+    8192 wide when every large array is freshly mapped. Trials must be picklable (module-level
+    functions, functools.partial).
     """
     workers = {key: _TrialWorker(trial) for key, trial in trials.items()}
     try:
