@@ -49,13 +49,12 @@ def run() -> dict:
         Camera(0.0, math.radians(p), 0.0, math.radians(VFOV_DEG), CROP_SIZE, CROP_SIZE)
         for p in PITCHES_DEG
     ]
-    renders = {
-        square: _views(checkerboard(BOARD_WIDTH, square), cameras) for square in FINE + (COARSE,)
-    }
+    boards = {square: checkerboard(BOARD_WIDTH, square) for square in FINE + (COARSE,)}
+    renders = {square: _views(board, cameras) for square, board in boards.items()}
     results = [_scores(renders, index, pitch) for index, pitch in enumerate(PITCHES_DEG)]
     print(_table(results))
     print()
-    sweep = _sweep()
+    sweep = _sweep(boards)
     print(_sweep_table(sweep))
     return {
         "board_width": BOARD_WIDTH,
@@ -67,28 +66,28 @@ def run() -> dict:
     }
 
 
-def _sweep() -> list[dict]:
+def _sweep(boards: dict[int, np.ndarray]) -> list[dict]:
     """Pixel std of every fine board, per pitch and vfov of SWEEP_VFOV_DEG: ours, the
     supersampled reference, plain bilinear."""
     rows = []
     for square in FINE:
-        board = checkerboard(BOARD_WIDTH, square)
+        board = boards[square]
         for pitch in PITCHES_DEG:
             cameras = [
                 Camera(0.0, math.radians(pitch), 0.0, math.radians(v), CROP_SIZE, CROP_SIZE)
                 for v in SWEEP_VFOV_DEG
             ]
-            ours = list(render_views(board.copy(), cameras))
-            for vfov, camera, view in zip(SWEEP_VFOV_DEG, cameras, ours):
+            views = _views(board, cameras)
+            for index, (vfov, camera) in enumerate(zip(SWEEP_VFOV_DEG, cameras)):
                 rows.append(
                     {
                         "square_px": square,
                         "pitch_deg": pitch,
                         "vfov_deg": vfov,
-                        "footprint_px": BOARD_WIDTH / (2 * math.pi * camera.focal),
-                        "std_ours": _std(view),
+                        "footprint_px": camera.upsampling_factor(board.shape[0]),
+                        "std_ours": _std(views["ours"][index]),
                         "std_reference": _std(supersampled_view(board, camera)),
-                        "std_bilinear": _std(bilinear(board, camera)),
+                        "std_bilinear": _std(views["bilinear"][index]),
                     }
                 )
     return rows
