@@ -23,7 +23,7 @@ from puffin4m.geometry.camera import (
     equirect_directions,
     gravity_in_camera,
     rot_x,
-    rot_y,
+    rot_z,
 )
 from puffin4m.imaging import alignment, synth
 from puffin4m.imaging.panorama_io import read_panorama, write_image
@@ -207,10 +207,9 @@ def segment_family(direction, count, seed):
 def test_rival_families_doubt_the_vertical_together():
     """A vertical family of 60 segments and two other families 15 and 20 degrees away, 25 each:
     neither alone takes half the confidence, together they do."""
-    about_z = lambda angle: rot_y(math.pi / 2) @ rot_x(angle) @ rot_y(-math.pi / 2)
     vertical = segment_family(WORLD_UP, 60, seed=1)
     first = segment_family(rot_x(15 * DEG) @ WORLD_UP, 25, seed=2)
-    second = segment_family(about_z(20 * DEG) @ WORLD_UP, 25, seed=3)
+    second = segment_family(rot_z(-20 * DEG) @ WORLD_UP, 25, seed=3)
     for rivals, status in (([first], "ok"), ([second], "ok"), ([first, second], "no_structure")):
         segments = alignment.Segments.concatenate([vertical, *rivals])
         found = alignment.line_vertical(segments, WORLD_UP)
