@@ -5,6 +5,7 @@ import dataclasses
 import json
 import math
 import re
+from collections.abc import Callable
 
 import cv2
 import numpy as np
@@ -129,18 +130,32 @@ def test_scenes_without_structure_say_so(name):
     assert gravity.confidence < AlignConfig().min_confidence
 
 
-def sky_over_ground(width: int, up: np.ndarray, dip_deg: float | tuple = 0.0, seed: int = 0):
+def sky_over_ground(
+    width: int,
+    up: np.ndarray,
+    dip_deg: float | tuple | Callable = 0.0,
+    seed: int = 0,
+    waterline_deg: float | None = None,
+):
     """A (width/2, width, 3) uint8 panorama: bright sky above the circle of latitude `dip_deg`
     about `up` (in the panorama's frame), darker ground or water below, mild noise. A tuple of
-    dips gives each of as many equal sectors of azimuth about `up` its own."""
+    dips gives each of as many equal sectors of azimuth about `up` its own; a function gives the
+    dip at each azimuth (radians). With a waterline, a dark shore lies between the sky and
+    water below that latitude."""
     directions = equirect_directions(width, width // 2)
     latitude = np.degrees(np.arcsin(np.clip(directions @ up, -1.0, 1.0)))
     first, second = alignment.circle_frame(up)
     azimuth = np.arctan2(directions @ second, directions @ first)
-    dips = np.atleast_1d(dip_deg)
-    sector = np.minimum(((azimuth + np.pi) / (2 * np.pi) * dips.size).astype(int), dips.size - 1)
-    sky = latitude > dips[sector]
-    grey = np.where(sky, 190.0 + 0.4 * latitude, 90.0 - 0.2 * latitude)
+    if callable(dip_deg):
+        edge = dip_deg(azimuth)
+    else:
+        dips = np.atleast_1d(dip_deg)
+        sector = (azimuth + np.pi) / (2 * np.pi) * dips.size
+        edge = dips[np.minimum(sector.astype(int), dips.size - 1)]
+    ground = 90.0 - 0.2 * latitude
+    if waterline_deg is not None:
+        ground = np.where(latitude > waterline_deg, 50.0, ground)
+    grey = np.where(latitude > edge, 190.0 + 0.4 * latitude, ground)
     grey += np.random.default_rng(seed).normal(0.0, 2.0, grey.shape)
     grey = np.clip(grey, 0, 255).astype(np.uint8)
     return np.ascontiguousarray(np.repeat(grey[..., None], 3, axis=2))
@@ -233,6 +248,21 @@ def test_a_horizon_circle_aligns_a_scene_without_lines(dip):
     assert angle_deg(gravity.up, TRUE_UP) < 0.1
     assert gravity.confidence >= AlignConfig().min_confidence
     assert gravity.vertical_lines >= alignment.HORIZON_MIN_SEGMENTS
+
+
+def test_a_lakes_level_waterline_wins_over_the_stronger_uneven_shore_top_above_it():
+    """A dark far shore between the sky and a lake: its top rises and falls with the hills (a
+    circle fitted to it leans 0.25 degrees), its waterline 1.2 degrees below the horizon is level
+    and has the weaker edge. Water is level, so the up is the waterline's axis."""
+
+    def shore_top(azimuth):
+        hills = 0.08 * np.sin(5 * azimuth) + 0.05 * np.sin(11 * azimuth + 1.0)
+        return -0.45 + 0.25 * np.cos(azimuth - 0.7) + hills
+
+    image = sky_over_ground(2048, TRUE_UP, shore_top, seed=3, waterline_deg=-1.2)
+    gravity = alignment.estimate_gravity(image)
+    assert gravity.status == "ok" and gravity.method == alignment.HORIZON_METHOD
+    assert angle_deg(gravity.up, TRUE_UP) < 0.05
 
 
 def test_a_circle_20_degrees_from_the_vertical_of_12_lines_is_not_the_horizon():
@@ -450,3 +480,16 @@ def test_a_lake_panorama_is_levelled_by_its_far_shore(shared_panoramas):
     gravity = alignment.estimate_gravity(lake)
     assert gravity.status == "ok" and gravity.method == alignment.HORIZON_METHOD
     assert math.degrees(gravity.tilt) < 0.3
+
+
+@pytest.mark.parametrize("tilt", [(25.0, -30.0, 0.0), (-40.0, 25.0, 0.0)])
+def test_a_tilted_lake_is_levelled_by_its_waterline(shared_panoramas, tilt):
+    """The lake tilted by known rotations (38 and 46 degrees) is levelled by its far waterline as
+    its untilted copy is: the same circle, found among the texture of its trees and water."""
+    lake = read_panorama(shared_panoramas / "aframe_lake_outdoor.jpg").rgb
+    rotation = camera_to_world(*(np.array(tilt) * DEG))
+    upright = alignment.estimate_gravity(lake)
+    tilted_gravity = alignment.estimate_gravity(align_stage.upright_panorama(lake, rotation.T))
+    assert tilted_gravity.status == "ok" and tilted_gravity.method == alignment.HORIZON_METHOD
+    assert angle_deg(tilted_gravity.up, rotation.T @ WORLD_UP) < 0.3
+    assert angle_deg(tilted_gravity.up, rotation.T @ upright.up) < 0.1

@@ -25,18 +25,21 @@ rotation making it upright.
 4. The horizon, when no vertical is found (open landscapes, whose lines lie along the horizon):
    a sea horizon or a far shoreline is a circle of constant latitude on the sphere (a great
    circle for the sea, a slightly smaller one for a shore some way off), whose axis is the up
-   direction whatever its dip. Points along the long segments that run along a candidate circle
-   vote for it (skimage.measure.ransac over circles through pairs of segments); the winner must
+   direction whatever its dip. A segment along such a circle has its normal near the axis, so
+   the candidates are the few directions the long segments' normals crowd around; points along
+   the segments that run along a circle about one vote for it (skimage.measure.ransac over
+   circles through pairs of the segments whose normals are near that axis); the winner must
    lie a little below its equator (or barely above: the sea's or flat land's horizon dips,
    ridges and tree lines rise) and span a wide range of azimuth. Segments find the circle,
    pixels place it: at every azimuth about its axis the strongest edge across it (a derivative
    of Gaussian of the full-resolution grey panorama, peak to a sub-sample) within a band of its
    latitude is located, and the plane through the strong edges is fitted by weighted least
    squares (weights: edge strength and a Cauchy weight of the distance from the circle), in
-   shrinking bands. The fit starts twice, from the segments' circle and from the great circle
-   of its axis (segments along a near edge, a beach's waterline, can hold it below a stronger
-   sea horizon), and the stronger edge wins; half the angle between the two fits widens its
-   uncertainty. Its edge must follow the circle unbroken over a quarter of the azimuths (edges
+   shrinking bands. The fit starts from the segments' circle and from circles of its axis at
+   a few dips (segments along a near edge, a beach's waterline, can hold it off the sea
+   horizon), and the most certain fit wins: water is level, while a beach's waves or the tree
+   tops above a shore are not, however strong their edge; half the angle between the fits from
+   the segments' circle and from the great circle widens its uncertainty. Its edge must follow the circle unbroken over a quarter of the azimuths (edges
    of several levels joined into one circle break where they meet). A rival circle of
    comparable support with another axis makes it doubtful, as a rival family of near-vertical
    lines makes the vertical; a circle more than HORIZON_LINE_AGREEMENT from the vertical of a
@@ -73,7 +76,7 @@ from puffin4m.imaging.renderer import bilinear_equirect, render_views
 
 METHOD = "lsd-sphere-vp"  # the vertical from vanishing points of line segments
 HORIZON_METHOD = "horizon-circle"  # the axis of a horizon circle of constant latitude
-VERSION = "2.1"
+VERSION = "2.2"
 
 # (yaw, pitch) / pi of the six cube-face views
 CUBE_FACES = ((0.0, 0.0), (0.5, 0.0), (1.0, 0.0), (1.5, 0.0), (0.0, 0.5), (0.0, -0.5))
@@ -103,9 +106,18 @@ UNCERTAINTY_FLOOR = {
 }
 HORIZON_MIN_SEGMENT = np.deg2rad(2.0)  # segments shorter than this do not vote for a horizon
 HORIZON_SPACING = np.deg2rad(0.5)  # points sampled along the segments that vote
-HORIZON_BAND = np.deg2rad(0.25)  # a point this close to a circle supports it
+# a point this close to a circle supports it: under half the gap between a lake's far waterline
+# and the top of the shore above it, so that one circle does not take both
+HORIZON_BAND = np.deg2rad(0.15)
 HORIZON_TURN = np.deg2rad(1.0)  # a segment runs along a circle if its normal is this near the axis
 HORIZON_MAX_DIP = np.deg2rad(1.5)  # the horizon is at most this far below the equator
+# the normal of a segment along a horizon lies this close to its axis; the circles are sought
+# among the segments within HORIZON_AXIS_REACH of the HORIZON_AXES directions such normals crowd
+# around most (at least HORIZON_AXIS_SEPARATION apart)
+HORIZON_AXIS_BAND = HORIZON_MAX_DIP + HORIZON_TURN
+HORIZON_AXIS_REACH = np.deg2rad(4.0)
+HORIZON_AXES = 3
+HORIZON_AXIS_SEPARATION = np.deg2rad(5.0)
 # and at most this far above: the sea's or flat land's horizon dips below the horizontal, what
 # rises above it is a ridge or a tree line
 HORIZON_MAX_RISE = np.deg2rad(0.5)
@@ -113,11 +125,13 @@ HORIZON_MIN_COVER = np.deg2rad(90.0)  # azimuth range the segments of a horizon 
 HORIZON_COVER_BIN = np.deg2rad(10.0)  # azimuth bins the span is counted in
 HORIZON_MIN_RUN = np.deg2rad(90.0)  # azimuth range its edge must follow without a break
 HORIZON_RUN_GAP = 6  # columns (2 degrees) a run of the edge bridges
-HORIZON_MIN_SEGMENTS = 4  # segments a horizon is made of, at least
+HORIZON_MIN_SEGMENTS = 2  # segments a horizon is made of, at least (its edge says the rest)
 HORIZON_LINE_MIN = 8  # line segments whose vertical a horizon must agree with
 HORIZON_RIVAL = np.deg2rad(2.0)  # circles whose axes differ by more than this are rivals
-HORIZON_TRIALS = 1000  # RANSAC samples (seeded: the estimate is deterministic)
+HORIZON_TRIALS = 300  # RANSAC samples per candidate axis (seeded: the estimate is deterministic)
 HORIZON_EDGE_BANDS = np.deg2rad([0.5, 0.35, 0.25, 0.2])  # half-widths of the edge searches
+HORIZON_START_DIPS = np.deg2rad([0.0, -0.5, -1.0])  # levels the edge fit also starts from, the
+# great circle first
 HORIZON_COLUMNS = 1024  # azimuths about the circle's axis at which its edge is located
 HORIZON_STEP = 0.5  # spacing of the samples across the edge, panorama pixels
 HORIZON_EDGE_SIGMA = 2.0  # scale of the derivative of Gaussian across the edge, samples
@@ -473,34 +487,61 @@ def circle_data(segments: Segments) -> np.ndarray:
     return np.concatenate([ends[0], segments.midpoints, ends[1], segments.normals], axis=1)
 
 
+def candidate_axes(normals: np.ndarray, lengths: np.ndarray, allowed: np.ndarray) -> np.ndarray:
+    """Up to HORIZON_AXES directions (K, 3) where the normals (N, 3) of long segments crowd: the
+    allowed normals with the largest total length of segments within HORIZON_AXIS_BAND of them,
+    each at least HORIZON_AXIS_SEPARATION from the ones before."""
+    density = np.where(allowed, (normals @ normals.T > np.cos(HORIZON_AXIS_BAND)) @ lengths, 0.0)
+    axes = []
+    while len(axes) < HORIZON_AXES and density.max() > 0:
+        axes.append(normals[np.argmax(density)])
+        density = np.where(normals @ axes[-1] > np.cos(HORIZON_AXIS_SEPARATION), 0.0, density)
+    return np.array(axes).reshape(-1, 3)
+
+
 def fit_circle(
     data: np.ndarray, lengths: np.ndarray, appearance: np.ndarray
 ) -> tuple[Circle, np.ndarray] | None:
-    """The circle the longest total of segments runs along (ransac over pairs of segments,
-    seeded; each segment's row is repeated once per HORIZON_SPACING of its length, so that both
-    the samples and the count favour long ones) and its inlier segments (N,) bool; None when no
-    plausible circle (Circle.plausible, with an axis within AGREEMENT of `appearance`) is
-    found."""
+    """The circle the longest total of segments runs along and its inlier segments (N,) bool;
+    None when no plausible circle (Circle.plausible, with an axis within AGREEMENT of
+    `appearance`) is found. A segment along a circle near the equator has its normal near the
+    circle's axis, so the circles are sought about the candidate_axes of the segments' normals:
+    skimage.measure.ransac (seeded) over pairs of the segments whose normals are within
+    HORIZON_AXIS_REACH of one, each segment's row repeated once per HORIZON_SPACING of its length
+    so that both the samples and the count favour long ones. Among the whole sky's clutter of
+    texture, random pairs would rarely both lie on the horizon."""
     if len(data) < 2:
         return None
     valid = lambda model: model.plausible() and abs(model.axis @ appearance) > np.cos(AGREEMENT)
-    owner = np.repeat(
-        np.arange(len(data)), np.maximum(np.round(lengths / HORIZON_SPACING), 1).astype(int)
+    normals = data[:, 9:] * np.where(data[:, 9:] @ appearance < 0, -1.0, 1.0)[:, None]
+    allowed = (normals @ appearance > np.cos(AGREEMENT)) & (
+        np.abs(normals @ WORLD_UP) > np.cos(MAX_TILT)
     )
-    with warnings.catch_warnings():  # "model is not valid": no circle is a horizon, said below
-        warnings.simplefilter("ignore", UserWarning)
-        model, inliers = ransac(
-            data[owner],
-            Circle,
-            2,
-            np.sin(HORIZON_BAND),
-            is_model_valid=lambda model, *_: valid(model),
-            max_trials=HORIZON_TRIALS,
-            rng=0,
+    best: tuple[Circle, np.ndarray] | None = None
+    for axis in candidate_axes(normals, lengths, allowed):
+        near = np.flatnonzero(normals @ axis > np.cos(HORIZON_AXIS_REACH))
+        if len(near) < 2:
+            continue
+        owner = np.repeat(
+            near, np.maximum(np.round(lengths[near] / HORIZON_SPACING), 1).astype(int)
         )
-    if model is None or not model or inliers is None or not valid(model):
-        return None
-    return model, np.isin(np.arange(len(data)), owner[inliers])
+        with warnings.catch_warnings():  # "model is not valid": no circle is a horizon, said below
+            warnings.simplefilter("ignore", UserWarning)
+            model, inliers = ransac(
+                data[owner],
+                Circle,
+                2,
+                np.sin(HORIZON_BAND),
+                is_model_valid=lambda model, *_: valid(model),
+                max_trials=HORIZON_TRIALS,
+                rng=0,
+            )
+        if model is None or not model or inliers is None or not valid(model):
+            continue
+        taken = model.residuals(data) < np.sin(HORIZON_BAND)
+        if best is None or lengths[taken].sum() > lengths[best[1]].sum():
+            best = model, taken
+    return best
 
 
 def circle_frame(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -581,40 +622,35 @@ def refine_horizon(
     pixels place it). Returns the axis, the offset, the standard deviation of the axis along its
     least certain direction, and the directions (K, 3) and inlier mask (K,) of the last pass."""
     axis, offset = circle.axis, circle.offset
-    points, weights, curvature = np.zeros((0, 3)), np.zeros(0), 0.0
+    edges, weights, curvature = np.zeros((HORIZON_COLUMNS, 3)), np.zeros(HORIZON_COLUMNS), 0.0
     for band in HORIZON_EDGE_BANDS:
         points, strength = horizon_edges(grey, axis, offset, band)
-        strong = strength >= HORIZON_MIN_EDGE * np.percentile(strength, 90)
-        if strong.sum() < 3:
+        strong = (strength > 0) & (strength >= HORIZON_MIN_EDGE * np.percentile(strength, 90))
+        if strong.sum() < 3:  # no edge along this circle: the last fit stands
             break
         residual = points @ axis - offset
+        edges = points
         weights = np.where(strong, strength / (1.0 + (residual / np.sin(band / 2)) ** 2), 0.0)
-        axis, offset, curvature = fit_plane(points, weights, axis)
+        axis, offset, curvature = fit_plane(edges, weights, axis)
     inliers = weights > 0
-    residual = np.abs(points[inliers] @ axis - offset)
+    residual = np.abs(edges[inliers] @ axis - offset)
     spread = 1.4826 * np.median(residual) if inliers.any() else np.inf
     independent = inliers.sum() * (2 * np.pi / HORIZON_COLUMNS) / HORIZON_CORRELATION
     uncertainty = spread / np.sqrt(max(curvature * independent, 1e-300))
-    return axis, offset, float(uncertainty), points, inliers
-
-
-def edge_strength(grey: np.ndarray, axis: np.ndarray, offset: float) -> float:
-    """How strong the edge along the circle {axis . p = offset} is: the median over all
-    HORIZON_COLUMNS azimuths of the edge strength in the narrowest band (0 where there is none),
-    so that both its contrast and its cover count."""
-    return float(np.median(horizon_edges(grey, axis, offset, HORIZON_EDGE_BANDS[-1])[1]))
+    return axis, offset, float(uncertainty), edges, inliers
 
 
 def refine_level(grey: np.ndarray, circle: Circle) -> tuple[np.ndarray, float, float, np.ndarray]:
-    """The circle refined (refine_horizon) from two starts, the circle the segments found and
-    the great circle of its axis, and the one whose edge is stronger (edge_strength): segments
-    along a near edge below the horizon (a beach's waterline, a quarry's floor) otherwise hold
-    the fit on that lower, weaker level, which is less level than the sea or the far land above
-    it. Returns its axis, offset, standard deviation (widened by half the angle between the two
-    fits: how far the estimate rests on the choice of level) and inlier mask (K,)."""
-    fits = [refine_horizon(grey, start) for start in (circle, Circle(circle.axis, 0.0))]
-    strength = [edge_strength(grey, axis, offset) for axis, offset, *_ in fits]
-    axis, offset, uncertainty, _, inliers = fits[int(np.argmax(strength))]
+    """The circle refined (refine_horizon) from several starts, the circle the segments found and
+    circles of its axis at HORIZON_START_DIPS, and the most certain of the fits: the edge that
+    keeps closest to one circle over the most azimuths. Water is level, so that is the sea's
+    horizon or a lake's far waterline, not the uneven edge of a beach's waves below it or of the
+    tree tops above a shore, however strong. Returns its axis, offset, standard deviation
+    (widened by half the angle between the fits from the segments' circle and from the great
+    circle: how far the estimate rests on the choice of level) and inlier mask (K,)."""
+    starts = [circle] + [Circle(circle.axis, float(np.sin(dip))) for dip in HORIZON_START_DIPS]
+    fits = [refine_horizon(grey, start) for start in starts]
+    axis, offset, uncertainty, _, inliers = min(fits, key=lambda fit: fit[2])
     lean = np.arccos(min(1.0, fits[0][0] @ fits[1][0]))
     return axis, offset, float(np.hypot(uncertainty, lean / 2)), inliers
 
