@@ -670,15 +670,33 @@ def longest_run(inliers: np.ndarray, gap: int) -> int:
     return int(np.bincount(run, np.where(breaks[order], 0, step[order])).max()) + 1
 
 
+def level_edge(
+    segments: Segments, circle: Circle, grey: np.ndarray
+) -> tuple[np.ndarray, float, float, float] | None:
+    """The circle found along `segments` (its inliers) as a level edge: its axis, offset and
+    standard deviation placed by the pixels (refine_level) and the azimuth its segments cover; or
+    None if they cover less than HORIZON_MIN_COVER or the edge runs unbroken over less than
+    HORIZON_MIN_RUN (edges of several levels joined are broken where they meet)."""
+    points, _ = sample_arcs(segments, HORIZON_SPACING)
+    first, second = circle_frame(circle.axis)
+    azimuth = np.arctan2(points @ second, points @ first)
+    cover = np.unique(((azimuth + np.pi) // HORIZON_COVER_BIN).astype(int)).size * HORIZON_COVER_BIN
+    if cover < HORIZON_MIN_COVER:
+        return None
+    axis, offset, uncertainty, edge = refine_level(grey, circle)
+    if longest_run(edge, HORIZON_RUN_GAP) * (2 * np.pi / HORIZON_COLUMNS) < HORIZON_MIN_RUN:
+        return None
+    return axis, offset, uncertainty, float(cover)
+
+
 def find_horizon(
     segments: Segments, grey: np.ndarray, appearance: np.ndarray | None
 ) -> Horizon | None:
     """The horizon circle of the long segments that could lie along one (see the module
     docstring), or None: no circle near the equator of an axis within MAX_TILT of the panorama's
     up and AGREEMENT of the appearance vertical (a curved rail or an arch is a circle too), or one
-    spanning less than HORIZON_MIN_COVER of azimuth or made of fewer than HORIZON_MIN_SEGMENTS
-    segments, or whose edge in the pixels (refine_level) runs unbroken over less than
-    HORIZON_MIN_RUN of azimuth (edges of several levels joined are broken where they meet)."""
+    made of fewer than HORIZON_MIN_SEGMENTS segments or not a level_edge. Its rival is the best
+    circle of the other segments with an axis over HORIZON_RIVAL away that is a level edge too."""
     if appearance is None:
         return None
     long = segments.subset(
@@ -690,28 +708,22 @@ def find_horizon(
     if found is None or found[1].sum() < HORIZON_MIN_SEGMENTS:
         return None
     circle, inliers = found
-    axis = circle.axis
-    points, _ = sample_arcs(long.subset(inliers), HORIZON_SPACING)
-    ring = np.cross(axis, np.eye(3)[np.argmin(np.abs(axis))])
-    ring /= np.linalg.norm(ring)
-    azimuth = np.arctan2(points @ np.cross(axis, ring), points @ ring)
-    bins = np.unique(((azimuth + np.pi) // HORIZON_COVER_BIN).astype(int))
-    cover = bins.size * HORIZON_COVER_BIN
-    if cover < HORIZON_MIN_COVER:
+    edge = level_edge(long.subset(inliers), circle, grey)
+    if edge is None:
         return None
-    axis, offset, uncertainty, edge = refine_level(grey, circle)
-    run = longest_run(edge, HORIZON_RUN_GAP) * (2 * np.pi / HORIZON_COLUMNS)
-    if run < HORIZON_MIN_RUN:
-        return None
+    axis, offset, uncertainty, cover = edge
     support = float(long.lengths[inliers].sum())
-    rival = fit_circle(data[~inliers], long.lengths[~inliers], appearance)
+    others = long.subset(~inliers)
+    rival = fit_circle(data[~inliers], others.lengths, appearance)
     rival_support = 0.0
-    if rival is not None and np.arccos(min(1.0, rival[0].axis @ axis)) > HORIZON_RIVAL:
-        rival_support = float(long.lengths[~inliers][rival[1]].sum())
+    if rival is not None:
+        rival_edge = level_edge(others.subset(rival[1]), rival[0], grey)
+        if rival_edge is not None and np.arccos(min(1.0, rival_edge[0] @ axis)) > HORIZON_RIVAL:
+            rival_support = float(others.lengths[rival[1]].sum())
     return Horizon(
         axis,
         float(np.arcsin(offset)),
-        float(cover),
+        cover,
         int(inliers.sum()),
         support,
         uncertainty,
