@@ -265,6 +265,25 @@ def test_a_lakes_level_waterline_wins_over_the_stronger_uneven_shore_top_above_i
     assert angle_deg(gravity.up, TRUE_UP) < 0.05
 
 
+def test_a_rival_arc_that_is_no_horizon_does_not_doubt_the_sea():
+    """Texture along 40 degrees of a circle 6 degrees from a sea horizon's (rocks, a far island:
+    eight segments of 5 degrees) holds half the sea's segment length, but spans too little
+    azimuth to be a horizon itself, so it is no rival and the sea's confidence stands."""
+    grey = alignment.analysis_grey(sky_over_ground(2048, TRUE_UP, 0.0, seed=3), 2048)
+    sea = alignment.detect_segments(grey)
+    axis = rot_x(6 * DEG) @ TRUE_UP
+    first, second = alignment.circle_frame(axis)
+    azimuth = np.radians(np.arange(0.0, 40.0, 5.0))[:, None]
+    arc = alignment.Segments(
+        np.repeat(axis[None], azimuth.size, axis=0),
+        np.full(azimuth.size, 5 * DEG),
+        np.cos(azimuth) * first + np.sin(azimuth) * second,
+    )
+    horizon = alignment.find_horizon(alignment.Segments.concatenate([sea, arc]), grey, TRUE_UP)
+    assert horizon is not None and angle_deg(horizon.axis, TRUE_UP) < 0.05
+    assert horizon.rival_share == 0.0
+
+
 def test_a_circle_20_degrees_from_the_vertical_of_12_lines_is_not_the_horizon():
     """An arch or a curved railing is a circle too: 12 vertical segments, too few to align by,
     are enough to refuse a circle whose axis is 20 degrees from theirs."""
