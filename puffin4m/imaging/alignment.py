@@ -39,10 +39,11 @@ rotation making it upright.
    a few dips (segments along a near edge, a beach's waterline, can hold it off the sea
    horizon), and the most certain fit wins: water is level, while a beach's waves or the tree
    tops above a shore are not, however strong their edge; half the angle between the fits from
-   the segments' circle and from the great circle widens its uncertainty. Its edge must follow the circle unbroken over a quarter of the azimuths (edges
-   of several levels joined into one circle break where they meet). A rival circle of
-   comparable support with another axis makes it doubtful, as a rival family of near-vertical
-   lines makes the vertical; a circle more than HORIZON_LINE_AGREEMENT from the vertical of a
+   the segments' circle and from the great circle widens its uncertainty. Its edge must follow
+   the circle unbroken over a quarter of the azimuths (edges of several levels joined into one
+   circle break where they meet). A rival circle of comparable support with another axis, if it
+   passes the same tests, makes it doubtful, as a rival family of near-vertical lines makes the
+   vertical; a circle more than HORIZON_LINE_AGREEMENT from the vertical of a
    few line segments (too few to align by) is refused: an arch or a curved railing is a circle
    too, in a plane that need not be level.
 5. The sign (up, not down) is the one within 90 degrees of the panorama's own up, the only use of
@@ -111,6 +112,9 @@ HORIZON_SPACING = np.deg2rad(0.5)  # points sampled along the segments that vote
 HORIZON_BAND = np.deg2rad(0.15)
 HORIZON_TURN = np.deg2rad(1.0)  # a segment runs along a circle if its normal is this near the axis
 HORIZON_MAX_DIP = np.deg2rad(1.5)  # the horizon is at most this far below the equator
+# and at most this far above: the sea's or flat land's horizon dips below the horizontal, what
+# rises above it is a ridge or a tree line
+HORIZON_MAX_RISE = np.deg2rad(0.5)
 # the normal of a segment along a horizon lies this close to its axis; the circles are sought
 # among the segments within HORIZON_AXIS_REACH of the HORIZON_AXES directions such normals crowd
 # around most (at least HORIZON_AXIS_SEPARATION apart)
@@ -118,9 +122,6 @@ HORIZON_AXIS_BAND = HORIZON_MAX_DIP + HORIZON_TURN
 HORIZON_AXIS_REACH = np.deg2rad(4.0)
 HORIZON_AXES = 3
 HORIZON_AXIS_SEPARATION = np.deg2rad(5.0)
-# and at most this far above: the sea's or flat land's horizon dips below the horizontal, what
-# rises above it is a ridge or a tree line
-HORIZON_MAX_RISE = np.deg2rad(0.5)
 HORIZON_MIN_COVER = np.deg2rad(90.0)  # azimuth range the segments of a horizon must span
 HORIZON_COVER_BIN = np.deg2rad(10.0)  # azimuth bins the span is counted in
 HORIZON_MIN_RUN = np.deg2rad(90.0)  # azimuth range its edge must follow without a break
@@ -130,8 +131,8 @@ HORIZON_LINE_MIN = 8  # line segments whose vertical a horizon must agree with
 HORIZON_RIVAL = np.deg2rad(2.0)  # circles whose axes differ by more than this are rivals
 HORIZON_TRIALS = 300  # RANSAC samples per candidate axis (seeded: the estimate is deterministic)
 HORIZON_EDGE_BANDS = np.deg2rad([0.5, 0.35, 0.25, 0.2])  # half-widths of the edge searches
-HORIZON_START_DIPS = np.deg2rad([0.0, -0.5, -1.0])  # levels the edge fit also starts from, the
-# great circle first
+# levels the edge fit starts from besides the segments' circle, the great circle first
+HORIZON_START_DIPS = np.deg2rad([0.0, -0.5, -1.0])
 HORIZON_COLUMNS = 1024  # azimuths about the circle's axis at which its edge is located
 HORIZON_STEP = 0.5  # spacing of the samples across the edge, panorama pixels
 HORIZON_EDGE_SIGMA = 2.0  # scale of the derivative of Gaussian across the edge, samples
