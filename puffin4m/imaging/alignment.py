@@ -491,12 +491,15 @@ def circle_data(segments: Segments) -> np.ndarray:
 def candidate_axes(normals: np.ndarray, lengths: np.ndarray, allowed: np.ndarray) -> np.ndarray:
     """Up to HORIZON_AXES directions (K, 3) where the normals (N, 3) of long segments crowd: the
     allowed normals with the largest total length of segments within HORIZON_AXIS_BAND of them,
-    each at least HORIZON_AXIS_SEPARATION from the ones before."""
-    density = np.where(allowed, (normals @ normals.T > np.cos(HORIZON_AXIS_BAND)) @ lengths, 0.0)
-    axes = []
-    while len(axes) < HORIZON_AXES and density.max() > 0:
-        axes.append(normals[np.argmax(density)])
-        density = np.where(normals @ axes[-1] > np.cos(HORIZON_AXIS_SEPARATION), 0.0, density)
+    each at least HORIZON_AXIS_SEPARATION from the ones before. The MAX_VOTERS longest allowed
+    segments take part (the cost is their number squared)."""
+    voters = np.flatnonzero(allowed)[np.argsort(-lengths[allowed], kind="stable")[:MAX_VOTERS]]
+    crowd = normals[voters].astype(np.float32)
+    density = (crowd @ crowd.T > np.cos(HORIZON_AXIS_BAND)) @ lengths[voters]
+    axes: list[np.ndarray] = []
+    while len(axes) < HORIZON_AXES and density.size and density.max() > 0:
+        axes.append(normals[voters[np.argmax(density)]])
+        density = np.where(crowd @ axes[-1] > np.cos(HORIZON_AXIS_SEPARATION), 0.0, density)
     return np.array(axes).reshape(-1, 3)
 
 
