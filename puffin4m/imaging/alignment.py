@@ -506,8 +506,9 @@ def candidate_axes(normals: np.ndarray, lengths: np.ndarray, allowed: np.ndarray
 def fit_circle(
     data: np.ndarray, lengths: np.ndarray, appearance: np.ndarray
 ) -> tuple[Circle, np.ndarray] | None:
-    """The circle the longest total of segments runs along and its inlier segments (N,) bool;
-    None when no plausible circle (Circle.plausible, with an axis within AGREEMENT of
+    """The circle the longest total of the segments (circle_data rows of find_horizon's long
+    segments, already within MAX_TILT) runs along and its inlier segments (N,) bool; None when
+    no plausible circle (Circle.plausible, with an axis within AGREEMENT of
     `appearance`) is found. A segment along a circle near the equator has its normal near the
     circle's axis, so the circles are sought about the candidate_axes of the segments' normals:
     skimage.measure.ransac (seeded) over pairs of the segments whose normals are within
@@ -518,9 +519,7 @@ def fit_circle(
         return None
     valid = lambda model: model.plausible() and abs(model.axis @ appearance) > np.cos(AGREEMENT)
     normals = data[:, 9:] * np.where(data[:, 9:] @ appearance < 0, -1.0, 1.0)[:, None]
-    allowed = (normals @ appearance > np.cos(AGREEMENT)) & (
-        np.abs(normals @ WORLD_UP) > np.cos(MAX_TILT)
-    )
+    allowed = normals @ appearance > np.cos(AGREEMENT)
     best: tuple[Circle, np.ndarray] | None = None
     for axis in candidate_axes(normals, lengths, allowed):
         near = np.flatnonzero(normals @ axis > np.cos(HORIZON_AXIS_REACH))
