@@ -307,6 +307,18 @@ def test_the_horizon_edge_brings_a_circle_half_a_degree_off_to_within_0_02_degre
     assert inliers.mean() > 0.9 and uncertainty < 0.01 * DEG
 
 
+def test_the_horizon_edge_fit_settles_on_one_circle_wherever_it_starts():
+    """A horizon whose edge waves (0.15 degrees three times around, 0.1 degrees seven times) is
+    fitted to one circle from starts 0.3 degrees off in different directions: the fit is repeated
+    until it settles, so where it ends does not depend on where it began."""
+    waves = lambda azimuth: 0.15 * np.sin(3 * azimuth) + 0.1 * np.sin(7 * azimuth + 1.0)
+    grey = alignment.analysis_grey(sky_over_ground(2048, TRUE_UP, waves, seed=3), 2048)
+    starts = (rot_x(0.3 * DEG), rot_x(-0.3 * DEG), rot_z(0.3 * DEG))
+    ends = [alignment.refine_horizon(grey, alignment.Circle(r @ TRUE_UP, 0.0))[0] for r in starts]
+    assert max(angle_deg(a, b) for a in ends for b in ends) < 0.005
+    assert max(angle_deg(end, TRUE_UP) for end in ends) < 0.1
+
+
 def test_min_confidence_selects_by_the_confidence():
     image = sky_over_ground(2048, TRUE_UP, 0.0, seed=3)
     gravity = alignment.estimate_gravity(image)
@@ -333,6 +345,13 @@ def test_an_edge_above_the_equator_is_not_a_horizon():
     """A sky/ground edge a degree above the equator is a ridge or a tree line, not the sea's or
     flat land's horizon, which dips below the horizontal."""
     gravity = alignment.estimate_gravity(sky_over_ground(2048, TRUE_UP, 1.0, seed=3))
+    assert gravity.status == "no_structure" and "no horizon circle" in gravity.reason
+
+
+def test_an_edge_a_little_above_the_equator_is_not_a_horizon():
+    """0.4 degrees above the equator is more than a circle found from segments errs by: a tree
+    line or a low ridge, which rise above the horizontal where the sea's horizon dips."""
+    gravity = alignment.estimate_gravity(sky_over_ground(2048, TRUE_UP, 0.4, seed=3))
     assert gravity.status == "no_structure" and "no horizon circle" in gravity.reason
 
 
@@ -512,3 +531,18 @@ def test_a_tilted_lake_is_levelled_by_its_waterline(shared_panoramas, tilt):
     assert tilted_gravity.status == "ok" and tilted_gravity.method == alignment.HORIZON_METHOD
     assert angle_deg(tilted_gravity.up, rotation.T @ WORLD_UP) < 0.3
     assert angle_deg(tilted_gravity.up, rotation.T @ upright.up) < 0.1
+
+
+@pytest.mark.parametrize("tilt", [(25.0, -30.0, 0.0), (-40.0, 25.0, 0.0)])
+def test_a_tilted_quarry_is_levelled_by_its_flat_horizon_as_its_untilted_copy(
+    shared_panoramas, tilt
+):
+    """The quarry (a 1k panorama whose flat land meets the sky) tilted 38 and 46 degrees: the
+    same horizon circle, placed at the same level, within 0.03 degrees of the untilted copy's."""
+    quarry = read_panorama(shared_panoramas / "polyhaven_quarry_01_1k.hdr").rgb
+    rotation = camera_to_world(*(np.array(tilt) * DEG))
+    upright = alignment.estimate_gravity(quarry)
+    tilted_gravity = alignment.estimate_gravity(align_stage.upright_panorama(quarry, rotation.T))
+    assert upright.method == tilted_gravity.method == alignment.HORIZON_METHOD
+    assert math.degrees(upright.tilt) < 0.2
+    assert angle_deg(tilted_gravity.up, rotation.T @ upright.up) < 0.03

@@ -26,26 +26,26 @@ rotation making it upright.
    a sea horizon or a far shoreline is a circle of constant latitude on the sphere (a great
    circle for the sea, a slightly smaller one for a shore some way off), whose axis is the up
    direction whatever its dip. A segment along such a circle has its normal near the axis, so
-   the candidates are the few directions the long segments' normals crowd around; points along
-   the segments that run along a circle about one vote for it (skimage.measure.ransac over
-   circles through pairs of the segments whose normals are near that axis); the winner must
-   lie a little below its equator (or barely above: the sea's or flat land's horizon dips,
-   ridges and tree lines rise) and span a wide range of azimuth. Segments find the circle,
-   pixels place it: at every azimuth about its axis the strongest edge across it (a derivative
-   of Gaussian of the full-resolution grey panorama, peak to a sub-sample) within a band of its
-   latitude is located, and the plane through the strong edges is fitted by weighted least
-   squares (weights: edge strength and a Cauchy weight of the distance from the circle), in
-   shrinking bands. The fit starts from the segments' circle and from circles of its axis at
-   a few dips (segments along a near edge, a beach's waterline, can hold it off the sea
-   horizon), and the most certain fit wins: water is level, while a beach's waves or the tree
-   tops above a shore are not, however strong their edge; half the angle between the fits from
-   the segments' circle and from the great circle widens its uncertainty. Its edge must follow
-   the circle unbroken over a quarter of the azimuths (edges of several levels joined into one
-   circle break where they meet). A rival circle of comparable support with another axis, if it
-   passes the same tests, makes it doubtful, as a rival family of near-vertical lines makes the
-   vertical; a circle more than HORIZON_LINE_AGREEMENT from the vertical of a
-   few line segments (too few to align by) is refused: an arch or a curved railing is a circle
-   too, in a plane that need not be level.
+   the candidates are the few directions the long segments' normals crowd around; the segments
+   that run along a circle about one vote for it (every pair of the longest segments whose
+   normals are near that axis makes a circle: the same circle whatever order the segments come
+   in); the winner must lie a little below its equator (or barely above: the sea's or flat
+   land's horizon dips, ridges and tree lines rise) and span a wide range of azimuth. Segments
+   find the circle, pixels place it: at every azimuth about its axis the strongest edge across
+   it (a local maximum of a derivative of Gaussian of the full-resolution grey panorama, peak
+   to a sub-sample) within a band of its latitude is located, and the plane through the strong
+   edges is fitted by weighted least squares (weights: edge strength and a Cauchy weight of the
+   distance from the circle), again and again until it settles, in shrinking bands: the circle
+   the edges near it fit, whichever start it came from. The fit starts from the segments'
+   circle and from circles of its axis at a few dips (segments along a near edge, a beach's
+   waterline, can hold it off the sea horizon), and the most certain fit wins: water is level,
+   while a beach's waves or the tree tops above a shore are not, however strong their edge. Its
+   edge must follow the circle unbroken over a quarter of the azimuths (edges of several levels
+   joined into one circle break where they meet). A rival circle of comparable support with
+   another axis, if it passes the same tests, makes it doubtful, as a rival family of
+   near-vertical lines makes the vertical; a circle more than HORIZON_LINE_AGREEMENT from the
+   vertical of a few line segments (too few to align by) is refused: an arch or a curved
+   railing is a circle too, in a plane that need not be level.
 5. The sign (up, not down) is the one within 90 degrees of the panorama's own up, the only use of
    its own frame: tilts of 90 degrees or more are not recovered. R_align (d_world = R_align @
    d_pano, docs/conventions.md) is the smallest rotation taking the estimated up to world up:
@@ -59,12 +59,10 @@ Estimates below `min_confidence` are "no_structure".
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from skimage.measure import ransac
 
 from puffin4m.engine.config import AlignConfig
 from puffin4m.geometry.camera import (
@@ -77,7 +75,7 @@ from puffin4m.imaging.renderer import bilinear_equirect, render_views
 
 METHOD = "lsd-sphere-vp"  # the vertical from vanishing points of line segments
 HORIZON_METHOD = "horizon-circle"  # the axis of a horizon circle of constant latitude
-VERSION = "2.2"
+VERSION = "2.3"
 
 # (yaw, pitch) / pi of the six cube-face views
 CUBE_FACES = ((0.0, 0.0), (0.5, 0.0), (1.0, 0.0), (1.5, 0.0), (0.0, 0.5), (0.0, -0.5))
@@ -106,15 +104,15 @@ UNCERTAINTY_FLOOR = {
     HORIZON_METHOD: np.deg2rad(0.3),  # a shore's dip varies, a far edge is never quite level
 }
 HORIZON_MIN_SEGMENT = np.deg2rad(2.0)  # segments shorter than this do not vote for a horizon
-HORIZON_SPACING = np.deg2rad(0.5)  # points sampled along the segments that vote
+HORIZON_SPACING = np.deg2rad(0.5)  # points along a horizon's segments: the azimuth they cover
 # a point this close to a circle supports it: under half the gap between a lake's far waterline
 # and the top of the shore above it, so that one circle does not take both
 HORIZON_BAND = np.deg2rad(0.15)
 HORIZON_TURN = np.deg2rad(1.0)  # a segment runs along a circle if its normal is this near the axis
 HORIZON_MAX_DIP = np.deg2rad(1.5)  # the horizon is at most this far below the equator
-# and at most this far above: the sea's or flat land's horizon dips below the horizontal, what
-# rises above it is a ridge or a tree line
-HORIZON_MAX_RISE = np.deg2rad(0.5)
+# and at most this far above (what the segments' circle may err by): the sea's or flat land's
+# horizon dips below the horizontal, what rises above it is a ridge or a tree line
+HORIZON_MAX_RISE = np.deg2rad(0.25)
 # the normal of a segment along a horizon lies this close to its axis; the circles are sought
 # among the segments within HORIZON_AXIS_REACH of the HORIZON_AXES directions such normals crowd
 # around most (at least HORIZON_AXIS_SEPARATION apart)
@@ -129,8 +127,12 @@ HORIZON_RUN_GAP = 6  # columns (2 degrees) a run of the edge bridges
 HORIZON_MIN_SEGMENTS = 2  # segments a horizon is made of, at least (its edge says the rest)
 HORIZON_LINE_MIN = 8  # line segments whose vertical a horizon must agree with
 HORIZON_RIVAL = np.deg2rad(2.0)  # circles whose axes differ by more than this are rivals
-HORIZON_TRIALS = 300  # RANSAC samples per candidate axis (seeded: the estimate is deterministic)
+HORIZON_PAIR_SEGMENTS = 80  # the longest segments near a candidate axis, every pair a circle tried
 HORIZON_EDGE_BANDS = np.deg2rad([0.5, 0.35, 0.25, 0.2])  # half-widths of the edge searches
+HORIZON_SETTLED = np.deg2rad(0.001)  # an edge fit that moves less than this has settled
+HORIZON_ITERATIONS = 100  # edge fits in one band, at most
+# the edge profiles reach this far beyond the search; sampled again when the fit moves half as far
+HORIZON_DRIFT = np.deg2rad(0.5)
 # levels the edge fit starts from besides the segments' circle, the great circle first
 HORIZON_START_DIPS = np.deg2rad([0.0, -0.5, -1.0])
 HORIZON_COLUMNS = 1024  # azimuths about the circle's axis at which its edge is located
@@ -433,38 +435,55 @@ def refine_vertical(segments: Segments, direction: np.ndarray) -> tuple[np.ndarr
 
 
 class Circle:
-    """A circle on the unit sphere, {p : axis . p = offset}, as skimage.measure.ransac fits
-    models to segments: a data row is a segment's two ends, its midpoint and its normal, (N, 12)."""
+    """A circle on the unit sphere, {p : axis . p = offset}, fitted to segments given as rows of
+    (N, 12): a segment's two ends, its midpoint and its normal (circle_data)."""
 
-    def __init__(self, axis: np.ndarray | None, offset: float = 0.0):
+    def __init__(self, axis: np.ndarray, offset: float = 0.0):
         self.axis, self.offset = axis, offset
 
-    def __bool__(self) -> bool:
-        return self.axis is not None
-
     @classmethod
-    def from_estimate(cls, data: np.ndarray) -> Circle:
-        """The least-squares plane through the segments' points (falsy if they are collinear)."""
-        points = data[:, :9].reshape(-1, 3)
-        centre = points.mean(axis=0)
-        values, vectors = np.linalg.eigh((points - centre).T @ (points - centre))
-        if values[1] <= 1e-12 * max(values[2], 1e-300):
-            return cls(None)
-        axis = vectors[:, 0] if vectors[:, 0] @ WORLD_UP >= 0 else -vectors[:, 0]
-        return cls(axis, float(centre @ axis))
+    def through(cls, data: np.ndarray, weights: np.ndarray) -> Circle | None:
+        """The weighted least-squares plane through the segments' points (None if they are
+        collinear), its axis towards the panorama's own up."""
+        axes, offsets = planes_through(data[None, :, :9].reshape(1, -1, 3), np.repeat(weights, 3))
+        return None if np.isnan(offsets[0]) else cls(axes[0], float(offsets[0]))
 
     def residuals(self, data: np.ndarray) -> np.ndarray:
         """How far each segment's farthest point is off the circle; 1 where the segment does not
         run along it (its normal is not near the axis)."""
-        off = np.abs(data[:, :9].reshape(-1, 3, 3) @ self.axis - self.offset).max(axis=1)
-        turn = np.linalg.norm(np.cross(data[:, 9:], self.axis), axis=-1)
-        return np.where(turn < abs(self.offset) + np.sin(HORIZON_TURN), off, 1.0)
+        return circle_residuals(self.axis[None], np.array([self.offset]), data)[0]
 
-    def plausible(self) -> bool:
-        """A horizon: a little below the equator (or barely above) of an axis within MAX_TILT of
-        the panorama's own up."""
-        near = -np.sin(HORIZON_MAX_DIP) < self.offset < np.sin(HORIZON_MAX_RISE)
-        return near and self.axis @ WORLD_UP > np.cos(MAX_TILT)
+
+def planes_through(points: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The weighted least-squares planes {axis . p = offset} through each of P sets of points
+    (P, M, 3), weights (M,): their axes (P, 3) towards the panorama's own up and offsets (P,),
+    NaN where the points are collinear."""
+    centre = np.einsum("m,pmi->pi", weights, points) / weights.sum()
+    centred = points - centre[:, None]
+    values, vectors = np.linalg.eigh(np.einsum("pmi,m,pmj->pij", centred, weights, centred))
+    axes = vectors[..., 0] * np.where(vectors[..., 0] @ WORLD_UP >= 0, 1.0, -1.0)[:, None]
+    offsets = np.einsum("pi,pi->p", centre, axes)
+    return axes, np.where(values[:, 1] > 1e-12 * np.maximum(values[:, 2], 1e-300), offsets, np.nan)
+
+
+def circle_residuals(axes: np.ndarray, offsets: np.ndarray, data: np.ndarray) -> np.ndarray:
+    """Circle.residuals of the segments (N, 12) for each of P circles, (P, N)."""
+    off = np.abs(
+        np.einsum("nki,pi->pnk", data[:, :9].reshape(-1, 3, 3), axes) - offsets[:, None, None]
+    )
+    turn = np.sqrt(np.maximum(0.0, 1.0 - (axes @ data[:, 9:].T) ** 2))
+    return np.where(turn < np.abs(offsets)[:, None] + np.sin(HORIZON_TURN), off.max(axis=2), 1.0)
+
+
+def plausible(axes: np.ndarray, offsets: np.ndarray, appearance: np.ndarray) -> np.ndarray:
+    """Which circles (P,) could be a horizon: a little below the equator (or barely above) of an
+    axis within MAX_TILT of the panorama's own up and AGREEMENT of the appearance vertical."""
+    near = (-np.sin(HORIZON_MAX_DIP) < offsets) & (offsets < np.sin(HORIZON_MAX_RISE))
+    return (
+        near
+        & (axes @ WORLD_UP > np.cos(MAX_TILT))
+        & (np.abs(axes @ appearance) > np.cos(AGREEMENT))
+    )
 
 
 def sample_arcs(segments: Segments, spacing: float) -> tuple[np.ndarray, np.ndarray]:
@@ -507,39 +526,47 @@ def fit_circle(
     data: np.ndarray, lengths: np.ndarray, appearance: np.ndarray
 ) -> tuple[Circle, np.ndarray] | None:
     """The circle the longest total of the segments (circle_data rows of find_horizon's long
-    segments, already within MAX_TILT) runs along and its inlier segments (N,) bool; None when
-    no plausible circle (Circle.plausible, with an axis within AGREEMENT of
-    `appearance`) is found. A segment along a circle near the equator has its normal near the
-    circle's axis, so the circles are sought about the candidate_axes of the segments' normals:
-    skimage.measure.ransac (seeded) over pairs of the segments whose normals are within
-    HORIZON_AXIS_REACH of one, each segment's row repeated once per HORIZON_SPACING of its length
-    so that both the samples and the count favour long ones. Among the whole sky's clutter of
-    texture, random pairs would rarely both lie on the horizon."""
-    if len(data) < 2:
-        return None
-    valid = lambda model: model.plausible() and abs(model.axis @ appearance) > np.cos(AGREEMENT)
+    segments) runs along and its inlier segments (N,) bool; None when no plausible circle is
+    found. A segment along a circle near the equator has its normal near the circle's axis, so
+    the circles are sought about the candidate_axes of the segments' normals: every pair of the
+    HORIZON_PAIR_SEGMENTS longest segments whose normals are within HORIZON_AXIS_REACH of one is
+    a circle, scored by the length of those segments within HORIZON_BAND of it; the best is
+    fitted again through its inliers, weighted by length. Among the whole sky's clutter of
+    texture, random pairs would rarely both lie on the horizon, and trying every pair makes the
+    circle the same whatever order the segments come in."""
     normals = data[:, 9:] * np.where(data[:, 9:] @ appearance < 0, -1.0, 1.0)[:, None]
     allowed = normals @ appearance > np.cos(AGREEMENT)
     best: tuple[Circle, np.ndarray] | None = None
     for axis in candidate_axes(normals, lengths, allowed):
         near = np.flatnonzero(normals @ axis > np.cos(HORIZON_AXIS_REACH))
-        if len(near) < 2:
+        tried = near[np.argsort(-lengths[near], kind="stable")[:HORIZON_PAIR_SEGMENTS]]
+        first, second = np.triu_indices(len(tried), 1)
+        pairs = np.concatenate([data[tried[first], :9], data[tried[second], :9]], axis=1)
+        axes, offsets = planes_through(pairs.reshape(-1, 6, 3), np.ones(6))
+        keep = plausible(axes, np.nan_to_num(offsets, nan=np.inf), appearance)
+        if not keep.any():
             continue
-        owner = np.repeat(
-            near, np.maximum(np.round(lengths[near] / HORIZON_SPACING), 1).astype(int)
+        axes, offsets = axes[keep], offsets[keep]
+        support = np.concatenate(
+            [
+                (
+                    circle_residuals(axes[k : k + 256], offsets[k : k + 256], data[near])
+                    < np.sin(HORIZON_BAND)
+                )
+                @ lengths[near]
+                for k in range(0, len(axes), 256)
+            ]
         )
-        with warnings.catch_warnings():  # "model is not valid": no circle is a horizon, said below
-            warnings.simplefilter("ignore", UserWarning)
-            model, inliers = ransac(
-                data[owner],
-                Circle,
-                2,
-                np.sin(HORIZON_BAND),
-                is_model_valid=lambda model, *_: valid(model),
-                max_trials=HORIZON_TRIALS,
-                rng=0,
-            )
-        if model is None or not model or inliers is None or not valid(model):
+        pick = int(np.argmax(support))
+        inliers = near[
+            circle_residuals(axes[pick : pick + 1], offsets[pick : pick + 1], data[near])[0]
+            < np.sin(HORIZON_BAND)
+        ]
+        model = Circle.through(data[inliers], lengths[inliers]) if inliers.size > 1 else None
+        if (
+            model is None
+            or not plausible(model.axis[None], np.array([model.offset]), appearance)[0]
+        ):
             continue
         taken = model.residuals(data) < np.sin(HORIZON_BAND)
         if best is None or lengths[taken].sum() > lengths[best[1]].sum():
@@ -568,18 +595,24 @@ def edge_derivative(profiles: np.ndarray, sigma: float) -> np.ndarray:
     )
 
 
-def horizon_edges(
-    grey: np.ndarray, axis: np.ndarray, offset: float, band: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Where the strongest edge across the circle {axis . p = offset} lies, within `band` of
-    its latitude, at each of HORIZON_COLUMNS azimuths about `axis`: the sub-sample peak of the
-    derivative of the grey (H, W) panorama across the circle (a parabola through the largest
-    sample and its neighbours). Returns the edge directions (K, 3) and their strengths (K,), 0
-    where the peak is at the ends of the band (the edge, if any, is outside it)."""
+@dataclass(frozen=True)
+class EdgeProfiles:
+    """The grey panorama's derivative across a circle, sampled along the meridians of its axis at
+    HORIZON_COLUMNS azimuths: where the edge of a nearby circle lies is read off them."""
+
+    axis: np.ndarray  # (3,) the axis of the meridians
+    offset: float  # the circle {axis . p = offset} they cross at the middle of their samples
+    ring: np.ndarray  # (K, 3) the meridians' directions on the equator of `axis`
+    latitude: np.ndarray  # (J,) latitudes of the samples about `axis`, radians
+    slope: np.ndarray  # (K, J) absolute derivative of Gaussian of the grey across the circle
+    step: float  # spacing of the samples, radians
+
+
+def edge_profiles(grey: np.ndarray, axis: np.ndarray, offset: float, half: float) -> EdgeProfiles:
+    """The derivative of the grey (H, W) panorama across the circle {axis . p = offset}, within
+    `half` of its latitude, at HORIZON_STEP panorama pixels."""
     height, width = grey.shape
     step = HORIZON_STEP * np.pi / height
-    margin = int(np.ceil(HORIZON_EDGE_SIGMA))
-    half = max(band, (2 * margin + 2) * step)  # wide enough for a peak inside the margins
     latitude = np.arcsin(offset) + np.arange(-half, half + step / 2, step)
     azimuth = np.arange(HORIZON_COLUMNS) * (2 * np.pi / HORIZON_COLUMNS)
     first, second = circle_frame(axis)
@@ -590,15 +623,47 @@ def horizon_edges(
         grey[..., None], u.astype(np.float32), v.astype(np.float32)
     ).reshape(u.shape)
     slope = np.abs(edge_derivative(profiles, HORIZON_EDGE_SIGMA))
-    peak = np.argmax(slope[:, margin:-margin], axis=1) + margin
+    return EdgeProfiles(axis, offset, ring, latitude, slope, step)
+
+
+def search_samples(band: float, step: float) -> int:
+    """Samples on each side of a circle the search for its edge covers: `band`, less the
+    derivative's margin of HORIZON_EDGE_SIGMA, but at least 4."""
+    margin = int(np.ceil(HORIZON_EDGE_SIGMA))
+    return max(int(round(band / step)), 2 * margin + 2) - margin
+
+
+def locate_edges(
+    profiles: EdgeProfiles, axis: np.ndarray, offset: float, band: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where the edge across the circle {axis . p = offset} lies on each of the profiles'
+    meridians: the strongest local maximum of the slope strictly inside the search, within
+    search_samples(band) of the circle, to a sub-sample (a parabola through it and its
+    neighbours). Returns the edge directions (K, 3) and their strengths (K,), 0 where the search
+    holds no maximum (the edge, if any, is outside it) or leaves the profiles."""
+    # the circle's latitude on each meridian: a cos(l) + b sin(l) = offset, the root near the
+    # profiles' own circle
+    a, b = profiles.ring @ axis, profiles.axis @ axis
+    centre = np.arctan2(b, a) - np.arccos(np.clip(offset / np.hypot(a, b), -1.0, 1.0))
+    nearest = np.round((centre - profiles.latitude[0]) / profiles.step).astype(int)
+    reach = search_samples(band, profiles.step)
+    low, high = nearest - reach, nearest + reach
+    samples = profiles.slope.shape[1]
+    within = (low >= 0) & (high <= samples - 1)
+    slope = profiles.slope
+    index = np.arange(samples)
+    interior = (index > low[:, None]) & (index < high[:, None])
+    summit = np.zeros_like(interior)
+    summit[:, 1:-1] = (slope[:, 1:-1] >= slope[:, :-2]) & (slope[:, 1:-1] >= slope[:, 2:])
+    peak = np.argmax(np.where(interior & summit, slope, -1.0), axis=1)
     rows = np.arange(len(peak))
-    before, at, after = (slope[rows, peak + k] for k in (-1, 0, 1))
+    before, at, after = (slope[rows, np.clip(peak + k, 0, samples - 1)] for k in (-1, 0, 1))
     curvature = before - 2 * at + after
     shift = np.where(curvature < 0, 0.5 * (before - after) / np.minimum(curvature, -1e-12), 0.0)
-    edge = latitude[peak] + np.clip(shift, -0.5, 0.5) * step
-    inside = (peak > margin) & (peak < slope.shape[1] - margin - 1)
-    points = np.cos(edge)[:, None] * ring + np.sin(edge)[:, None] * axis
-    return points, np.where(inside, at, 0.0)
+    edge = profiles.latitude[peak] + np.clip(shift, -0.5, 0.5) * profiles.step
+    found = within & (interior & summit).any(axis=1)
+    points = np.cos(edge)[:, None] * profiles.ring + np.sin(edge)[:, None] * profiles.axis
+    return points, np.where(found, at, 0.0)
 
 
 def fit_plane(
@@ -615,26 +680,59 @@ def fit_plane(
     return axis, float(centre @ axis), float(values[1])
 
 
+def latitude_change(
+    axis: np.ndarray, offset: float, other: np.ndarray, other_offset: float
+) -> float:
+    """How far apart two circles {axis . p = offset} lie at most in latitude, about: the angle
+    between their axes and the difference of their latitudes."""
+    turn = np.arccos(min(1.0, float(axis @ other)))
+    return float(turn + abs(np.arcsin(offset) - np.arcsin(other_offset)))
+
+
+def settle_in_band(
+    grey: np.ndarray, axis: np.ndarray, offset: float, band: float
+) -> tuple[np.ndarray, float, np.ndarray, np.ndarray, float] | None:
+    """The circle fitted to the strong edges within `band` of it (refine_horizon), again and
+    again until it moves less than HORIZON_SETTLED: a circle the edges near it fit, not one
+    that depends on where the fit started. Returns its axis, offset, the edge directions (K, 3),
+    their weights (K,) and the fit's curvature (fit_plane), or None where no edge follows it."""
+    step = HORIZON_STEP * np.pi / grey.shape[0]
+    reach = (search_samples(band, step) + np.ceil(HORIZON_EDGE_SIGMA)) * step + HORIZON_DRIFT
+    profiles = edge_profiles(grey, axis, offset, reach)
+    for _ in range(HORIZON_ITERATIONS):
+        if latitude_change(profiles.axis, profiles.offset, axis, offset) > HORIZON_DRIFT / 2:
+            profiles = edge_profiles(grey, axis, offset, reach)
+        points, strength = locate_edges(profiles, axis, offset, band)
+        strong = (strength > 0) & (strength >= HORIZON_MIN_EDGE * np.percentile(strength, 90))
+        if strong.sum() < 3:
+            return None
+        residual = points @ axis - offset
+        weights = np.where(strong, strength / (1.0 + (residual / np.sin(band / 2)) ** 2), 0.0)
+        fitted, fitted_offset, curvature = fit_plane(points, weights, axis)
+        moved = latitude_change(axis, offset, fitted, fitted_offset)
+        axis, offset = fitted, fitted_offset
+        if moved < HORIZON_SETTLED:
+            break
+    return axis, offset, points, weights, curvature
+
+
 def refine_horizon(
     grey: np.ndarray, circle: Circle
 ) -> tuple[np.ndarray, float, float, np.ndarray, np.ndarray]:
     """The circle fitted again to the edge it follows in the full-resolution panorama, in the
-    shrinking HORIZON_EDGE_BANDS about it: a least-squares plane through the edge points of the
-    columns (horizon_edges) whose edge is strong, each weighted by its strength and a Cauchy
-    weight of its distance from the circle at half the band (segments find the circle, the
-    pixels place it). Returns the axis, the offset, the standard deviation of the axis along its
-    least certain direction, and the directions (K, 3) and inlier mask (K,) of the last pass."""
+    shrinking HORIZON_EDGE_BANDS about it (settle_in_band): a least-squares plane through the
+    edge points of the columns (locate_edges) whose edge is strong, each weighted by its
+    strength and a Cauchy weight of its distance from the circle at half the band (segments
+    find the circle, the pixels place it). Returns the axis, the offset, the standard deviation
+    of the axis along its least certain direction, and the directions (K, 3) and inlier mask
+    (K,) of the last fit."""
     axis, offset = circle.axis, circle.offset
     edges, weights, curvature = np.zeros((HORIZON_COLUMNS, 3)), np.zeros(HORIZON_COLUMNS), 0.0
     for band in HORIZON_EDGE_BANDS:
-        points, strength = horizon_edges(grey, axis, offset, band)
-        strong = (strength > 0) & (strength >= HORIZON_MIN_EDGE * np.percentile(strength, 90))
-        if strong.sum() < 3:  # no edge along this circle: the last fit stands
+        settled = settle_in_band(grey, axis, offset, band)
+        if settled is None:  # no edge along this circle: the last fit stands
             break
-        residual = points @ axis - offset
-        edges = points
-        weights = np.where(strong, strength / (1.0 + (residual / np.sin(band / 2)) ** 2), 0.0)
-        axis, offset, curvature = fit_plane(edges, weights, axis)
+        axis, offset, edges, weights, curvature = settled
     inliers = weights > 0
     residual = np.abs(edges[inliers] @ axis - offset)
     spread = 1.4826 * np.median(residual) if inliers.any() else np.inf
@@ -648,14 +746,13 @@ def refine_level(grey: np.ndarray, circle: Circle) -> tuple[np.ndarray, float, f
     circles of its axis at HORIZON_START_DIPS, and the most certain of the fits: the edge that
     keeps closest to one circle over the most azimuths. Water is level, so that is the sea's
     horizon or a lake's far waterline, not the uneven edge of a beach's waves below it or of the
-    tree tops above a shore, however strong. Returns its axis, offset, standard deviation
-    (widened by half the angle between the fits from the segments' circle and from the great
-    circle: how far the estimate rests on the choice of level) and inlier mask (K,)."""
+    tree tops above a shore, however strong. Returns its axis, offset, standard deviation and
+    inlier mask (K,)."""
     starts = [circle] + [Circle(circle.axis, float(np.sin(dip))) for dip in HORIZON_START_DIPS]
-    fits = [refine_horizon(grey, start) for start in starts]
-    axis, offset, uncertainty, _, inliers = min(fits, key=lambda fit: fit[2])
-    lean = np.arccos(min(1.0, fits[0][0] @ fits[1][0]))
-    return axis, offset, float(np.hypot(uncertainty, lean / 2)), inliers
+    axis, offset, uncertainty, _, inliers = min(
+        (refine_horizon(grey, start) for start in starts), key=lambda fit: fit[2]
+    )
+    return axis, offset, uncertainty, inliers
 
 
 def longest_run(inliers: np.ndarray, gap: int) -> int:
