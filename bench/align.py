@@ -13,6 +13,8 @@ Accuracy (the gravity error is the angle between the estimated and the true up):
   confidence against whether its error (equivariance where the untilted copy has an estimate,
   else absolute) is below the estimator's tolerance, as a table and a PNG diagram
   (bench/results/align_reliability.png), and what each min_confidence keeps;
+- the shared panoramas as captured: each estimated at its own size, as the align stage reads it
+  (a 1k file is analysed at 1k, its copy in the tilted set at 2048), beside its copy's estimate;
 - HorizonNet's tilted demo made upright, against HorizonNet's own aligned output.
 Speed: decode + estimate of one file, CPU seconds on one thread (the per-core cost), median over
 interleaved rounds, at 2048x1024 (the budget: 1 s) and 4096x2048.
@@ -516,12 +518,62 @@ def speed(quick: bool) -> dict:
     return results
 
 
+def as_captured() -> dict:
+    """Each shared panorama estimated at its own size, as the align stage reads it, beside its
+    SET_WIDTH copy of the tilted set (a 1k file is analysed at 1k, its copy at SET_WIDTH)."""
+    if not SHARED.is_dir():
+        return {}
+    results, rows = {}, []
+    for name, kind in SCENES.items():
+        if not (SHARED / name).is_file():
+            continue
+        rgb = read_panorama(SHARED / name).rgb
+        captured, copy = (
+            alignment.estimate_gravity(rgb),
+            alignment.estimate_gravity(bench_copy(rgb)),
+        )
+        tilt = lambda g: math.nan if g.tilt is None else math.degrees(g.tilt)
+        results[name] = {
+            "kind": kind,
+            "size": f"{rgb.shape[1]}x{rgb.shape[0]}",
+            "status": captured.status,
+            "method": captured.method,
+            "tilt_deg": tilt(captured),
+            "confidence": captured.confidence,
+            "copy_tilt_deg": tilt(copy),
+        }
+        rows.append(
+            [
+                name,
+                kind,
+                results[name]["size"],
+                captured.status,
+                ABBREVIATIONS[captured.method],
+                f"{tilt(captured):.3f}",
+                f"{captured.confidence:.2f}",
+                f"{tilt(copy):.3f}",
+            ]
+        )
+    print(
+        table(
+            ["panorama", "class", "size", "status", "method", "tilt deg", "conf", "copy tilt"],
+            rows,
+            f"the shared panoramas as captured (all judged upright by eye: the tilt is the "
+            f"estimate's distance from the nominal up), and their {SET_WIDTH}-wide copies",
+            left=2,
+        )
+    )
+    return results
+
+
 def run(quick: bool) -> dict:
     results = {"speed": speed(quick)}
     print()
     results["synthetic"] = synthetic_accuracy(quick)
     print()
     results["real"] = real_accuracy(quick)
+    print()
+    results["captured"] = as_captured()
     print()
     results["horizonnet"] = horizonnet_pair()
     return results
