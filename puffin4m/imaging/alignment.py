@@ -697,7 +697,7 @@ def settle_in_band(
     that depends on where the fit started. Returns its axis, offset, the edge directions (K, 3),
     their weights (K,) and the fit's curvature (fit_plane), or None where no edge follows it."""
     step = HORIZON_STEP * np.pi / grey.shape[0]
-    reach = (search_samples(band, step) + np.ceil(HORIZON_EDGE_SIGMA)) * step + HORIZON_DRIFT
+    reach = (search_samples(band, step) + np.ceil(3 * HORIZON_EDGE_SIGMA)) * step + HORIZON_DRIFT
     profiles = edge_profiles(grey, axis, offset, reach)
     for _ in range(HORIZON_ITERATIONS):
         if latitude_change(profiles.axis, profiles.offset, axis, offset) > HORIZON_DRIFT / 2:
