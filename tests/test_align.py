@@ -520,6 +520,17 @@ def test_a_lake_panorama_is_levelled_by_its_far_shore(shared_panoramas):
     assert math.degrees(gravity.tilt) < 0.3
 
 
+def test_the_beach_captured_at_1k_is_levelled_by_its_sea_horizon(shared_panoramas):
+    """The sunrise beach, a 1k file whose sea horizon sits on its labelled horizon within 0.1
+    degrees at six headings: its horizon is sought at the analysis width, where its faint edge
+    holds the fit, and levels it to within 0.15 degrees."""
+    beach = read_panorama(shared_panoramas / "polyhaven_blouberg_sunrise_2_1k.hdr").rgb
+    gravity = alignment.estimate_gravity(beach)
+    assert beach.shape[1] == 1024
+    assert gravity.status == "ok" and gravity.method == alignment.HORIZON_METHOD
+    assert math.degrees(gravity.tilt) < 0.15
+
+
 @pytest.mark.parametrize("tilt", [(25.0, -30.0, 0.0), (-40.0, 25.0, 0.0)])
 def test_a_tilted_lake_is_levelled_by_its_waterline(shared_panoramas, tilt):
     """The lake tilted by known rotations (38 and 46 degrees) is levelled by its far waterline as

@@ -854,6 +854,14 @@ def analysis_grey(rgb: np.ndarray, analysis_width: int) -> np.ndarray:
     return grey
 
 
+def horizon_grey(grey: np.ndarray, analysis_width: int) -> np.ndarray:
+    """The grey copy a narrower panorama's horizon is sought on: bicubic up to analysis_width.
+    The segment detector's thresholds and the edge search's samples are in pixels, and at 1k a
+    faint far horizon spans too few of them to hold the edge fit (lines do not gain from it)."""
+    size = (analysis_width, analysis_width // 2)
+    return cv2.resize(grey, size, interpolation=cv2.INTER_CUBIC)
+
+
 def appearance_thumbnail(rgb: np.ndarray) -> np.ndarray:
     """The small CIELAB copy whose stratification gives the appearance vertical."""
     small = cv2.resize(np.ascontiguousarray(rgb), THUMBNAIL, interpolation=cv2.INTER_AREA)
@@ -985,8 +993,9 @@ def from_horizon(
 
 
 def estimate_gravity(rgb: np.ndarray, settings: AlignConfig = AlignConfig()) -> Gravity:
-    """Gravity of one (H, W, 3) uint8 panorama: from its vertical lines, else from its horizon,
-    else "no_structure" with both reasons (the confidence is the better attempt's)."""
+    """Gravity of one (H, W, 3) uint8 panorama: from its vertical lines, else from its horizon
+    (on horizon_grey when the panorama is narrower than analysis_width), else "no_structure"
+    with both reasons (the confidence is the better attempt's)."""
     grey = analysis_grey(rgb, settings.analysis_width)
     segments = detect_segments(grey)
     appearance = appearance_vertical(appearance_thumbnail(rgb))
@@ -994,6 +1003,9 @@ def estimate_gravity(rgb: np.ndarray, settings: AlignConfig = AlignConfig()) -> 
     lines = from_lines(segments, vertical, settings)
     if lines.status == "ok":
         return lines
+    if grey.shape[1] < settings.analysis_width:
+        grey = horizon_grey(grey, settings.analysis_width)
+        segments = detect_segments(grey)
     horizon = from_horizon(segments, grey, appearance, vertical, settings)
     if horizon.status == "ok":
         return horizon
