@@ -128,6 +128,7 @@ HORIZON_MIN_SEGMENTS = 2  # segments a horizon is made of, at least (its edge sa
 HORIZON_LINE_MIN = 8  # line segments whose vertical a horizon must agree with
 HORIZON_RIVAL = np.deg2rad(2.0)  # circles whose axes differ by more than this are rivals
 HORIZON_PAIR_SEGMENTS = 80  # the longest segments near a candidate axis, every pair a circle tried
+CIRCLES_AT_ONCE = 256  # circles scored together (memory: their number x segments x 3)
 HORIZON_EDGE_BANDS = np.deg2rad([0.5, 0.35, 0.25, 0.2])  # half-widths of the edge searches
 HORIZON_SETTLED = np.deg2rad(0.001)  # an edge fit that moves less than this has settled
 HORIZON_ITERATIONS = 100  # edge fits in one band, at most
@@ -453,6 +454,10 @@ class Circle:
         run along it (its normal is not near the axis)."""
         return circle_residuals(self.axis[None], np.array([self.offset]), data)[0]
 
+    def plausible(self, appearance: np.ndarray) -> bool:
+        """Whether it could be a horizon (plausible_circles)."""
+        return bool(plausible_circles(self.axis[None], np.array([self.offset]), appearance)[0])
+
 
 def planes_through(points: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The weighted least-squares planes {axis . p = offset} through each of P sets of points
@@ -475,7 +480,26 @@ def circle_residuals(axes: np.ndarray, offsets: np.ndarray, data: np.ndarray) ->
     return np.where(turn < np.abs(offsets)[:, None] + np.sin(HORIZON_TURN), off.max(axis=2), 1.0)
 
 
-def plausible(axes: np.ndarray, offsets: np.ndarray, appearance: np.ndarray) -> np.ndarray:
+def circle_support(
+    axes: np.ndarray, offsets: np.ndarray, data: np.ndarray, lengths: np.ndarray
+) -> np.ndarray:
+    """The total length (P,) of the segments (N, 12) within HORIZON_BAND of each of P circles,
+    CIRCLES_AT_ONCE circles at a time (their residuals take P x N x 3 numbers)."""
+    return np.concatenate(
+        [
+            (
+                circle_residuals(
+                    axes[k : k + CIRCLES_AT_ONCE], offsets[k : k + CIRCLES_AT_ONCE], data
+                )
+                < np.sin(HORIZON_BAND)
+            )
+            @ lengths
+            for k in range(0, len(axes), CIRCLES_AT_ONCE)
+        ]
+    )
+
+
+def plausible_circles(axes: np.ndarray, offsets: np.ndarray, appearance: np.ndarray) -> np.ndarray:
     """Which circles (P,) could be a horizon: a little below the equator (or barely above) of an
     axis within MAX_TILT of the panorama's own up and AGREEMENT of the appearance vertical."""
     near = (-np.sin(HORIZON_MAX_DIP) < offsets) & (offsets < np.sin(HORIZON_MAX_RISE))
@@ -543,30 +567,15 @@ def fit_circle(
         first, second = np.triu_indices(len(tried), 1)
         pairs = np.concatenate([data[tried[first], :9], data[tried[second], :9]], axis=1)
         axes, offsets = planes_through(pairs.reshape(-1, 6, 3), np.ones(6))
-        keep = plausible(axes, np.nan_to_num(offsets, nan=np.inf), appearance)
+        keep = plausible_circles(axes, np.nan_to_num(offsets, nan=np.inf), appearance)
         if not keep.any():
             continue
         axes, offsets = axes[keep], offsets[keep]
-        support = np.concatenate(
-            [
-                (
-                    circle_residuals(axes[k : k + 256], offsets[k : k + 256], data[near])
-                    < np.sin(HORIZON_BAND)
-                )
-                @ lengths[near]
-                for k in range(0, len(axes), 256)
-            ]
-        )
-        pick = int(np.argmax(support))
-        inliers = near[
-            circle_residuals(axes[pick : pick + 1], offsets[pick : pick + 1], data[near])[0]
-            < np.sin(HORIZON_BAND)
-        ]
+        best_pair = int(np.argmax(circle_support(axes, offsets, data[near], lengths[near])))
+        pair = Circle(axes[best_pair], float(offsets[best_pair]))
+        inliers = near[pair.residuals(data[near]) < np.sin(HORIZON_BAND)]
         model = Circle.through(data[inliers], lengths[inliers]) if inliers.size > 1 else None
-        if (
-            model is None
-            or not plausible(model.axis[None], np.array([model.offset]), appearance)[0]
-        ):
+        if model is None or not model.plausible(appearance):
             continue
         taken = model.residuals(data) < np.sin(HORIZON_BAND)
         if best is None or lengths[taken].sum() > lengths[best[1]].sum():
