@@ -25,18 +25,20 @@ rotation making it upright.
 4. The horizon, when no vertical is found (open landscapes, whose lines lie along the horizon):
    a sea horizon or a far shoreline is a circle of constant latitude on the sphere (a great
    circle for the sea, a slightly smaller one for a shore some way off), whose axis is the up
-   direction whatever its dip. A segment along such a circle has its normal near the axis, so
-   the candidates are the few directions the long segments' normals crowd around; the segments
-   that run along a circle about one vote for it (every pair of the longest segments whose
-   normals are near that axis makes a circle: the same circle whatever order the segments come
-   in); the winner must lie a little below its equator (or barely above: the sea's or flat
-   land's horizon dips, ridges and tree lines rise) and span a wide range of azimuth. Segments
-   find the circle, pixels place it: at every azimuth about its axis the strongest edge across
-   it (a local maximum of a derivative of Gaussian of the full-resolution grey panorama, peak
-   to a sub-sample) within a band of its latitude is located, and the plane through the strong
-   edges is fitted by weighted least squares (weights: edge strength and a Cauchy weight of the
-   distance from the circle), again and again until it settles, in shrinking bands: the circle
-   the edges near it fit, whichever start it came from. The fit starts from the segments'
+   direction whatever its dip (sought on a bicubic copy at `analysis_width` of a narrower
+   panorama, whose faint far horizon spans too few pixels otherwise). A segment along such a
+   circle has its normal near the axis, so the candidates are the few directions the long
+   segments' normals crowd around; the segments that run along a circle about one vote for it
+   (every pair of the longest segments whose normals are near that axis makes a circle: the
+   same circle whatever order the segments come in); the winner must lie a little below its
+   equator (or barely above: the sea's or flat land's horizon dips, ridges and tree lines
+   rise) and span a wide range of azimuth. Segments find the circle, pixels place it: at every
+   azimuth about its axis the strongest edge across it (a local maximum of a derivative of
+   Gaussian of the full-resolution grey panorama, peak to a sub-sample) within a band of its
+   latitude is located, and the plane through the strong edges is fitted by weighted least
+   squares (weights: edge strength and a Cauchy weight of the distance from the circle), again
+   and again until it settles, in shrinking bands: the circle the edges near it fit, whichever
+   start it came from. The fit starts from the segments'
    circle and from circles of its axis at a few dips (segments along a near edge, a beach's
    waterline, can hold it off the sea horizon), and the most certain fit wins: water is level,
    while a beach's waves or the tree tops above a shore are not, however strong their edge. Its
