@@ -190,6 +190,7 @@ def tilted_set(quick: bool) -> list[dict]:
                     "name": name,
                     "kind": kind,
                     "tilt_deg": error_deg(rotation.T @ WORLD_UP, WORLD_UP),
+                    "untilted_tilt_deg": error_deg(own.up, WORLD_UP),
                     "bin": index // 2,
                     "status": gravity.status,
                     "method": gravity.method,
@@ -518,29 +519,25 @@ def speed(quick: bool) -> dict:
     return results
 
 
-def as_captured() -> dict:
-    """Each shared panorama estimated at its own size, as the align stage reads it, beside its
-    SET_WIDTH copy of the tilted set (a 1k file is analysed at 1k, its copy at SET_WIDTH)."""
-    if not SHARED.is_dir():
-        return {}
+def as_captured(records: list[dict]) -> dict:
+    """Each shared panorama estimated at its own size, as the align stage reads it, beside the
+    estimate on its SET_WIDTH copy in the tilted set's `records` (a 1k file is analysed at 1k,
+    its copy at SET_WIDTH)."""
+    copy_tilt = {r["name"]: r["untilted_tilt_deg"] for r in records}
     results, rows = {}, []
     for name, kind in SCENES.items():
-        if not (SHARED / name).is_file():
+        if name not in copy_tilt:
             continue
         rgb = read_panorama(SHARED / name).rgb
-        captured, copy = (
-            alignment.estimate_gravity(rgb),
-            alignment.estimate_gravity(bench_copy(rgb)),
-        )
-        tilt = lambda g: math.nan if g.tilt is None else math.degrees(g.tilt)
+        captured = alignment.estimate_gravity(rgb)
         results[name] = {
             "kind": kind,
             "size": f"{rgb.shape[1]}x{rgb.shape[0]}",
             "status": captured.status,
             "method": captured.method,
-            "tilt_deg": tilt(captured),
+            "tilt_deg": error_deg(captured.up, WORLD_UP),
             "confidence": captured.confidence,
-            "copy_tilt_deg": tilt(copy),
+            "copy_tilt_deg": copy_tilt[name],
         }
         rows.append(
             [
@@ -549,20 +546,21 @@ def as_captured() -> dict:
                 results[name]["size"],
                 captured.status,
                 ABBREVIATIONS[captured.method],
-                f"{tilt(captured):.3f}",
+                f"{results[name]['tilt_deg']:.3f}",
                 f"{captured.confidence:.2f}",
-                f"{tilt(copy):.3f}",
+                f"{copy_tilt[name]:.3f}",
             ]
         )
-    print(
-        table(
-            ["panorama", "class", "size", "status", "method", "tilt deg", "conf", "copy tilt"],
-            rows,
-            f"the shared panoramas as captured (all judged upright by eye: the tilt is the "
-            f"estimate's distance from the nominal up), and their {SET_WIDTH}-wide copies",
-            left=2,
+    if rows:
+        print(
+            table(
+                ["panorama", "class", "size", "status", "method", "tilt deg", "conf", "copy tilt"],
+                rows,
+                f"the shared panoramas as captured (all judged upright by eye: the tilt is the "
+                f"estimate's distance from the nominal up), and their {SET_WIDTH}-wide copies",
+                left=2,
+            )
         )
-    )
     return results
 
 
@@ -573,7 +571,7 @@ def run(quick: bool) -> dict:
     print()
     results["real"] = real_accuracy(quick)
     print()
-    results["captured"] = as_captured()
+    results["captured"] = as_captured(results["real"].get("records", []))
     print()
     results["horizonnet"] = horizonnet_pair()
     return results
