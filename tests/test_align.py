@@ -233,6 +233,47 @@ def test_rival_families_doubt_the_vertical_together():
         assert math.degrees(math.acos(min(1.0, abs(found[0] @ WORLD_UP)))) < 0.05
 
 
+def leaning_objects(count: int, lean_deg: float, seed: int) -> alignment.Segments:
+    """One segment on each of `count` objects whose axes lean from the vertical by a random
+    rotation of `lean_deg` (standard deviation about each horizontal axis): posts, trunks."""
+    leans = np.random.default_rng(seed).normal(0.0, lean_deg, (count, 2)) * DEG
+    return alignment.Segments.concatenate(
+        [
+            segment_family(rot_x(a) @ rot_z(b) @ WORLD_UP, 1, seed=100 * seed + index)
+            for index, (a, b) in enumerate(leans)
+        ]
+    )
+
+
+def few_lines_estimates(lean_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """Confidence and error (degrees) of the line vertical of 16 leaning objects, 40 draws,
+    with only 3 segments required."""
+    settings = AlignConfig(min_lines=3, min_confidence=0.0)
+    confidence, error = [], []
+    for seed in range(40):
+        segments = leaning_objects(16, lean_deg, seed)
+        found = alignment.line_vertical(segments, WORLD_UP)
+        confidence.append(alignment.from_lines(segments, found, settings).confidence)
+        error.append(math.degrees(math.acos(min(1.0, abs(found[0] @ WORLD_UP)))))
+    return np.array(confidence), np.array(error)
+
+
+def test_a_vertical_of_a_few_leaning_objects_is_as_confident_as_it_is_right():
+    """16 objects leaning 1.5 degrees: the segments that happen to agree fit tightly, but the
+    vertical is within 0.5 degrees in about a quarter of the draws, and the mean confidence says
+    so."""
+    confidence, error = few_lines_estimates(1.5)
+    within = float(np.mean(error < 0.5))
+    assert 0.15 < within < 0.35
+    assert abs(confidence.mean() - within) < 0.1, (confidence.mean(), within)
+
+
+def test_a_vertical_of_a_few_plumb_objects_stays_certain():
+    confidence, error = few_lines_estimates(0.02)
+    assert error.max() < 0.05
+    assert confidence.min() > 0.99
+
+
 def test_too_few_vertical_lines_are_no_structure():
     image = sky_over_ground(1024, TRUE_UP, -15.0)
     draw_family(image, TRUE_UP, 12, seed=1)

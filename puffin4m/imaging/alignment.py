@@ -54,8 +54,10 @@ rotation making it upright.
    yaw is unobservable from gravity and left as captured.
 
 Each estimate has a confidence: the probability that its error is below TOLERANCE, for a Gaussian
-error of the fitted standard deviation (widened by a floor for what the fit cannot see), times 1 -
-the rivals' support over its own (all the other vertical candidates; the best other circle).
+error of the fitted standard deviation (widened by a floor for what the fit cannot see; for lines,
+also by how far the near-vertical objects scatter over the root of their count, so that a few posts
+that happen to agree are not taken for a building's hundred edges), times 1 - the rivals' support
+over its own (all the other vertical candidates; the best other circle).
 Estimates below `min_confidence` are "no_structure".
 """
 
@@ -77,7 +79,7 @@ from puffin4m.imaging.renderer import bilinear_equirect, render_views
 
 METHOD = "lsd-sphere-vp"  # the vertical from vanishing points of line segments
 HORIZON_METHOD = "horizon-circle"  # the axis of a horizon circle of constant latitude
-VERSION = "2.3"
+VERSION = "2.4"
 
 # (yaw, pitch) / pi of the six cube-face views
 CUBE_FACES = ((0.0, 0.0), (0.5, 0.0), (1.0, 0.0), (1.5, 0.0), (0.0, 0.5), (0.0, -0.5))
@@ -410,9 +412,16 @@ def refine_vertical(segments: Segments, direction: np.ndarray) -> tuple[np.ndarr
     around `direction`: the smallest eigenvector of sum w n n^T with w = (L / sin d)^2 (a segment's
     direction error falls as 1 / L and moves its great circle at the vertical by that times the
     sine of the angle d from its midpoint) times a Cauchy weight of the misalignment at half the
-    band. Returns the direction, its standard deviation along its least certain axis (the robust
-    spread of the weighted residuals over the square root of the fit's curvature there), and the
-    number of segments in the last band."""
+    band. Returns the direction, its standard deviation along its least certain axis, and the
+    number of segments in the last band.
+
+    The standard deviation has two parts, added in quadrature: the robust spread of the weighted
+    residuals over the square root of the fit's curvature, and the robust spread of the
+    misalignments of all the segments within the widest band (how plumb the scene's near-vertical
+    objects are) over the square root of the last band's count. The last band keeps the segments
+    that agree, so its residuals alone would call a few posts or trunks that happen to agree as
+    certain as a building's hundred edges; a mean of that many objects, each leaning as the wide
+    band scatters, errs by the second part."""
     eigenvalues, near, weight = np.zeros(3), np.zeros(len(segments), bool), np.zeros(0)
     for band in VERTICAL_BANDS:
         off = misalignment(segments, direction)
@@ -430,8 +439,10 @@ def refine_vertical(segments: Segments, direction: np.ndarray) -> tuple[np.ndarr
     if near.sum() < 3 or eigenvalues[1] <= 0:
         return direction, np.inf, int(near.sum())
     residual = np.sqrt(weight) * np.abs(segments.normals[near] @ direction)
-    spread = 1.4826 * np.median(residual)
-    return direction, float(spread / np.sqrt(eigenvalues[1])), int(near.sum())
+    fitted = 1.4826 * np.median(residual) / np.sqrt(eigenvalues[1])
+    off = misalignment(segments, direction)
+    scatter = 1.4826 * np.median(np.arcsin(off[off < np.sin(VERTICAL_BANDS[0])]))
+    return direction, float(np.hypot(fitted, scatter / np.sqrt(near.sum()))), int(near.sum())
 
 
 # --- the horizon ---------------------------------------------------------------------------------
