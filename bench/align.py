@@ -12,7 +12,9 @@ Accuracy (the gravity error is the angle between the estimated and the true up):
 - the reliability of the confidence: every tilted copy estimated again with min_confidence 0, its
   confidence against whether its error (equivariance where the untilted copy has an estimate,
   else absolute) is below the estimator's tolerance, as a table and a PNG diagram
-  (bench/results/align_reliability.png), and what each min_confidence keeps;
+  (bench/results/align_reliability.png), and what each min_confidence keeps; and the same for
+  estimates at any line count (min_lines 3 as well: what min_confidence alone selects,
+  bench/results/align_reliability_any_count.png);
 - the shared panoramas as captured: each estimated at its own size, as the align stage reads it
   (a 1k file is analysed at 1k, its copy in the tilted set at 2048), beside its copy's estimate;
 - HorizonNet's tilted demo made upright, against HorizonNet's own aligned output.
@@ -55,6 +57,11 @@ STRUCTURED = "built+indoor"
 BUILT_TARGET = {"median": 0.1, "p90": 0.3}  # equivariance, degrees
 HORIZON_TARGET = 0.3  # degrees
 RELIABILITY_BINS = 5
+# the records' estimates whose confidence is checked: their settings and diagram
+RELIABILITY_ESTIMATES = {
+    "loose": ("min_confidence 0", "align_reliability.png"),
+    "any_count": ("min_confidence 0, min_lines 3", "align_reliability_any_count.png"),
+}
 SELECTION_THRESHOLDS = (0.0, 0.3, 0.5, 0.7, 0.9)
 ABBREVIATIONS = {alignment.METHOD: "L", alignment.HORIZON_METHOD: "H"}
 # the shared panoramas by class of scene: lines are expected in indoor and built ones, a horizon
@@ -171,6 +178,7 @@ def tilted_set(quick: bool) -> list[dict]:
     """Every estimate on the real tilted set (module docstring), one record per tilted copy."""
     rng = np.random.default_rng(15)
     unfiltered = AlignConfig(min_confidence=0.0)
+    any_count = AlignConfig(min_confidence=0.0, min_lines=3)
     records = []
     for name, kind in SCENES.items():
         rotations = tilted_copies(rng, 2)  # drawn in full either way: --quick uses a subset
@@ -178,13 +186,16 @@ def tilted_set(quick: bool) -> list[dict]:
             continue
         base = bench_copy(read_panorama(SHARED / name).rgb)
         own, _ = timed_estimate(base, AlignConfig())
+        own_any_count = alignment.estimate_gravity(base, any_count)
         for index, rotation in enumerate(rotations):
             if quick and index % 2:
                 continue
             image = upright_panorama(base, rotation.T)  # its R_align is `rotation`
             gravity, seconds = timed_estimate(image, AlignConfig())
             loose = alignment.estimate_gravity(image, unfiltered)
+            few = alignment.estimate_gravity(image, any_count)
             own_up = None if own.up is None else rotation.T @ own.up
+            few_up = rotation.T @ (WORLD_UP if own_any_count.up is None else own_any_count.up)
             records.append(
                 {
                     "name": name,
@@ -205,6 +216,9 @@ def tilted_set(quick: bool) -> list[dict]:
                     "loose_error_deg": error_deg(
                         loose.up, rotation.T @ WORLD_UP if own_up is None else own_up
                     ),
+                    "any_count_confidence": few.confidence,
+                    "any_count_method": few.method,
+                    "any_count_error_deg": error_deg(few.up, few_up),
                 }
             )
     return records
@@ -297,23 +311,32 @@ def real_accuracy(quick: bool) -> dict:
         f"{HORIZON_TARGET} deg of the nominal up"
     )
     print()
-    reliability = confidence_reliability(records)
+    reliability = confidence_reliability(records, "loose")
+    print()
+    any_count = confidence_reliability(records, "any_count")
     return {
         "width": SET_WIDTH,
         "records": records,
         "cells": cells,
         "reliability": reliability,
+        "reliability_any_count": any_count,
         "pass": bool(passed),
     }
 
 
-def confidence_reliability(records: list[dict]) -> dict:
-    """Predicted against actual: per confidence bin the share of estimates within the tolerance,
-    and what each min_confidence keeps; the diagram as a PNG in bench/results."""
+def confidence_reliability(records: list[dict], estimate: str) -> dict:
+    """Predicted against actual for one of the records' RELIABILITY_ESTIMATES: per confidence bin
+    the share of estimates within the tolerance, and what each min_confidence keeps; the diagram
+    as a PNG in bench/results."""
+    settings, png = RELIABILITY_ESTIMATES[estimate]
     tolerance = math.degrees(alignment.TOLERANCE)
-    scored = [r for r in records if not math.isnan(r["loose_error_deg"])]
-    confidence = np.array([r["loose_confidence"] for r in scored])
-    within = np.array([r["loose_error_deg"] <= tolerance for r in scored])
+    scored = [
+        {key: r[f"{estimate}_{key}"] for key in ("confidence", "method", "error_deg")}
+        for r in records
+        if not math.isnan(r[f"{estimate}_error_deg"])
+    ]
+    confidence = np.array([r["confidence"] for r in scored])
+    within = np.array([r["error_deg"] <= tolerance for r in scored])
     edges = np.linspace(0.0, 1.0, RELIABILITY_BINS + 1)
     index = np.clip(np.digitize(confidence, edges) - 1, 0, RELIABILITY_BINS - 1)
     bins = []
@@ -340,12 +363,12 @@ def confidence_reliability(records: list[dict]) -> dict:
                 ]
                 for b in bins
             ],
-            f"confidence reliability over {len(scored)} estimates (min_confidence 0)",
+            f"confidence reliability over {len(scored)} estimates ({settings})",
         )
     )
     selection = []
     for threshold in SELECTION_THRESHOLDS:
-        kept = [r["loose_error_deg"] for r in scored if r["loose_confidence"] >= threshold]
+        kept = [r["error_deg"] for r in scored if r["confidence"] >= threshold]
         selection.append(
             {
                 "min_confidence": threshold,
@@ -367,10 +390,10 @@ def confidence_reliability(records: list[dict]) -> dict:
                 ]
                 for s in selection
             ],
-            "what min_confidence selects",
+            f"what min_confidence selects ({settings})",
         )
     )
-    path = RESULTS_DIR / "align_reliability.png"
+    path = RESULTS_DIR / png
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_bytes(reliability_png(bins, scored, tolerance))
     print(f"reliability diagram: {path}")
@@ -406,10 +429,10 @@ def reliability_png(bins: list[dict], scored: list[dict], tolerance: float) -> b
     )
     left.legend(loc="upper left")
     for method, marker in ((alignment.METHOD, "o"), (alignment.HORIZON_METHOD, "^")):
-        chosen = [r for r in scored if r["loose_method"] == method]
+        chosen = [r for r in scored if r["method"] == method]
         right.scatter(
-            [r["loose_confidence"] for r in chosen],
-            [max(r["loose_error_deg"], 1e-3) for r in chosen],
+            [r["confidence"] for r in chosen],
+            [max(r["error_deg"], 1e-3) for r in chosen],
             marker=marker,
             s=16,
             label=method,
