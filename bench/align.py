@@ -51,9 +51,9 @@ SYNTHETIC_TARGET = {"median": 0.2, "p95": 0.5}
 SET_WIDTH = 2048
 TILT_BINS = ((0, 15), (15, 30), (30, 45), (45, 60))
 TILT_LABELS = [f"{low}-{high}" for low, high in TILT_BINS]
-# built scenes are rooms, streets and squares: the indoor and built classes together, whose
+# built scenes are rooms, streets and squares: the room and street classes together, whose
 # equivariance must meet the target in every tilt bin
-STRUCTURED = "built+indoor"
+STRUCTURED = "built"
 BUILT_TARGET = {"median": 0.1, "p90": 0.3}  # equivariance, degrees
 HORIZON_TARGET = 0.3  # degrees
 RELIABILITY_BINS = 5
@@ -64,17 +64,17 @@ RELIABILITY_ESTIMATES = {
 }
 SELECTION_THRESHOLDS = (0.0, 0.3, 0.5, 0.7, 0.9)
 ABBREVIATIONS = {alignment.METHOD: "L", alignment.HORIZON_METHOD: "H"}
-# the shared panoramas by class of scene: lines are expected in indoor and built ones, a horizon
-# (sea, lake shore, flat land) in "horizon" ones, neither for sure in "natural" ones
-CLASSES = ("indoor", "built", "horizon", "natural")
+# the shared panoramas by class of scene: lines are expected in rooms and in streets and squares,
+# a horizon (sea, lake shore, flat land) in "horizon" ones, neither for sure in "natural" ones
+CLASSES = ("room", "street", "horizon", "natural")
 SCENES = {
-    "horizonnet_demo_aligned_indoor.png": "indoor",
-    "lgtnet_demo_bathroom_indoor.png": "indoor",
-    "threejs_2294472375_hut_indoor.jpg": "indoor",
-    "polyhaven_royal_esplanade_1k.hdr": "indoor",
-    "aframe_louvre_outdoor_night.jpg": "built",
-    "polyhaven_venice_sunset_1k.hdr": "built",
-    "polyhaven_pedestrian_overpass_1k.hdr": "built",
+    "horizonnet_demo_aligned_indoor.png": "room",
+    "lgtnet_demo_bathroom_indoor.png": "room",
+    "threejs_2294472375_hut_indoor.jpg": "room",
+    "polyhaven_royal_esplanade_1k.hdr": "room",
+    "aframe_louvre_outdoor_night.jpg": "street",
+    "polyhaven_venice_sunset_1k.hdr": "street",
+    "polyhaven_pedestrian_overpass_1k.hdr": "street",
     "aframe_lake_outdoor.jpg": "horizon",
     "polyhaven_blouberg_sunrise_2_1k.hdr": "horizon",
     "polyhaven_quarry_01_1k.hdr": "horizon",
@@ -242,7 +242,7 @@ def real_accuracy(quick: bool) -> dict:
     groups += [(kind, None) for kind in CLASSES]
     groups += [(STRUCTURED, b) for b in range(len(TILT_BINS))] + [(STRUCTURED, None)]
     for kind, b in groups:
-        kinds = ("built", "indoor") if kind == STRUCTURED else (kind,)
+        kinds = ("room", "street") if kind == STRUCTURED else (kind,)
         chosen = [r for r in records if r["kind"] in kinds and (b is None or r["bin"] == b)]
         if not chosen:
             continue
