@@ -3,6 +3,7 @@ interruption; bad inputs recorded, good ones all sharded; shards readable by web
 
 import json
 import os
+import secrets
 import shutil
 import signal
 import socket
@@ -181,17 +182,21 @@ def _free_port() -> int:
 @pytest.fixture
 def ray_cluster():
     """A running Ray cluster of 2 CPUs on loopback, started as a user would start one
-    (`ray start --head`); yields (address, environment). It is stopped by signalling the
-    `ray start --block` process group this fixture started (`ray stop` would end every Ray
-    process on the machine)."""
+    (`ray start --head`, with its own authentication token: Ray requires one by default, and
+    the head and every client read it from RAY_AUTH_TOKEN_PATH); yields (address, environment,
+    temp folder). It is stopped by signalling the `ray start --block` process group this
+    fixture started (`ray stop` would end every Ray process on the machine)."""
     pytest.importorskip("ray")
     port = _free_port()
     temp = Path(tempfile.mkdtemp(prefix="ray-", dir="/tmp"))  # short: Ray's socket paths
+    token = temp / "auth_token"
+    token.write_text(secrets.token_hex(32))
     environment = {
         **os.environ,
         "PYTHONPATH": str(Path(__file__).resolve().parents[1]),
         "RAY_USAGE_STATS_ENABLED": "0",
         "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0",  # Ray then keeps 127.0.0.1 as the node address
+        "RAY_AUTH_TOKEN_PATH": str(token),
     }
     log = temp / "head.log"
     with open(log, "wb") as handle:
@@ -226,9 +231,11 @@ def ray_cluster():
             time.sleep(0.5)
         yield f"127.0.0.1:{port}", environment, temp
     finally:
-        os.killpg(head.pid, signal.SIGTERM)
         try:
+            os.killpg(head.pid, signal.SIGTERM)
             head.wait(timeout=120)
+        except ProcessLookupError:  # the head stopped by itself: pytest.fail above says why
+            head.wait()
         except subprocess.TimeoutExpired:
             os.killpg(head.pid, signal.SIGKILL)
             head.wait()
