@@ -267,6 +267,47 @@ def test_an_existing_ray_cluster_gives_the_same_bytes(
     assert list(temp.glob("session_*/logs/worker-*.out"))
 
 
+def ray_run_errors(pano_dir, config_path, out, address, environment) -> list[str]:
+    """The Error: lines of a run on the Ray cluster at `address`, which must fail within a
+    minute."""
+    pytest.importorskip("ray")
+    result = cli(
+        "run", "--pano-dir", pano_dir, "--out", out, "--config", config_path,
+        "--executor", "ray", "--ray-address", address, env=environment, timeout=60,
+    )  # fmt: skip
+    assert result.returncode == 2, result.stderr[-3000:]
+    return [line for line in result.stderr.splitlines() if line.startswith("Error:")]
+
+
+def test_a_ray_address_nobody_answers_at_is_one_error_line(tmp_path, pano_dir, config_path):
+    """Ray itself retries such an address without end: the run would never finish. (The client
+    has a token, so that Ray does try to connect.)"""
+    token = tmp_path / "auth_token"
+    token.write_text(secrets.token_hex(32))
+    environment = {**os.environ, "RAY_AUTH_TOKEN_PATH": str(token)}
+    address = f"127.0.0.1:{_free_port()}"
+    errors = ray_run_errors(pano_dir, config_path, tmp_path / "out", address, environment)
+    assert len(errors) == 1 and f"no Ray cluster answers at --ray-address {address}" in errors[0]
+
+
+def test_a_ray_cluster_that_refuses_a_client_without_its_token_is_one_error_line(
+    tmp_path, pano_dir, config_path
+):
+    ray = pytest.importorskip("ray")
+    if not hasattr(ray.exceptions, "AuthenticationError"):
+        pytest.skip(f"Ray {ray.__version__} has no token authentication")
+    environment = {k: v for k, v in os.environ.items() if k != "RAY_AUTH_TOKEN_PATH"}
+    environment["HOME"] = str(tmp_path)  # no ~/.ray/auth_token
+    environment.pop("RAY_AUTH_MODE", None)  # Ray's default: token authentication
+    with socket.socket() as listener:  # something answers, so Ray's own check speaks
+        listener.bind(("127.0.0.1", 0))
+        listener.listen()
+        address = f"127.0.0.1:{listener.getsockname()[1]}"
+        errors = ray_run_errors(pano_dir, config_path, tmp_path / "out", address, environment)
+    assert len(errors) == 1 and "cannot join the Ray cluster" in errors[0]
+    assert "token" in errors[0]
+
+
 def test_killed_runs_resume_to_the_same_bytes(tmp_path, pano_dir, config_path, reference):
     rng = np.random.default_rng(0)
     command = puffin4m_command(

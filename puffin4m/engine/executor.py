@@ -11,6 +11,7 @@ takes the next one.
 from __future__ import annotations
 
 import multiprocessing
+import socket
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from types import ModuleType
@@ -18,10 +19,12 @@ from typing import Any
 
 from tqdm import tqdm
 
+from puffin4m.engine.errors import UserError
 from puffin4m.engine.extras import require
 from puffin4m.engine.pool import WorkerFailure, pool_map
 
 KINDS = ("local", "ray")
+RAY_CONNECT_TIMEOUT_S = 10.0  # for the one connection that checks a Ray address answers
 
 
 class WorkerError(RuntimeError):
@@ -97,9 +100,16 @@ def _context() -> multiprocessing.context.BaseContext:
 
 
 def _ray_session(workers: int, address: str | None) -> ModuleType:
-    """ray, connected to the cluster at `address` (a local one of `workers` CPUs when None)."""
+    """ray, connected to the cluster at `address` (a local one of `workers` CPUs when None);
+    a UserError when nothing answers there or the cluster refuses this client."""
     ray = require("ray", "--executor ray")
-    if not ray.is_initialized():
+    if ray.is_initialized():
+        return ray
+    if address:
+        _answers(address)
+    # Ray versions with token authentication refuse a client without the cluster's token
+    refused = (ConnectionError, getattr(ray.exceptions, "AuthenticationError", ConnectionError))
+    try:
         ray.init(
             address=address,
             num_cpus=None if address else workers,
@@ -107,7 +117,24 @@ def _ray_session(workers: int, address: str | None) -> ModuleType:
             log_to_driver=False,
             configure_logging=False,
         )
+    except refused as error:
+        raise UserError(
+            f"cannot join the Ray cluster at --ray-address {address}: {error}"
+        ) from None
     return ray
+
+
+def _answers(address: str) -> None:
+    """Whether anything listens at a host:port Ray address (or ray://host:port), by one TCP
+    connection: Ray retries an address nobody answers at without end, so the run would hang.
+    Other forms ("auto") are Ray's to resolve."""
+    host, colon, port = address.removeprefix("ray://").rpartition(":")
+    if not colon or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host, int(port)), timeout=RAY_CONNECT_TIMEOUT_S).close()
+    except OSError as error:
+        raise UserError(f"no Ray cluster answers at --ray-address {address}: {error}") from None
 
 
 def _ray_results(ray: ModuleType, function, items) -> Iterator[tuple[Any, Any]]:
