@@ -106,7 +106,7 @@ def _ray_session(workers: int, address: str | None) -> ModuleType:
     if ray.is_initialized():
         return ray
     if address:
-        _answers(address)
+        _check_listening(address)
     # Ray versions with token authentication refuse a client without the cluster's token
     refused = (ConnectionError, getattr(ray.exceptions, "AuthenticationError", ConnectionError))
     try:
@@ -124,10 +124,10 @@ def _ray_session(workers: int, address: str | None) -> ModuleType:
     return ray
 
 
-def _answers(address: str) -> None:
-    """Whether anything listens at a host:port Ray address (or ray://host:port), by one TCP
-    connection: Ray retries an address nobody answers at without end, so the run would hang.
-    Other forms ("auto") are Ray's to resolve."""
+def _check_listening(address: str) -> None:
+    """A UserError unless something listens at a host:port Ray address (or ray://host:port),
+    tried by one TCP connection: Ray retries an address nobody answers at without end, so the
+    run would hang. Other forms ("auto") are Ray's to resolve."""
     host, colon, port = address.removeprefix("ray://").rpartition(":")
     if not colon or not port.isdigit():
         return
