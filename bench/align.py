@@ -193,7 +193,9 @@ def tilted_set(quick: bool) -> list[dict]:
             image = upright_panorama(base, rotation.T)  # its R_align is `rotation`
             gravity, seconds = timed_estimate(image, AlignConfig())
             loose = alignment.estimate_gravity(image, unfiltered)
-            few = alignment.estimate_gravity(image, any_count)
+            # a line estimate with min_lines segments or more is the same at any count
+            lines_ok = loose.status == "ok" and loose.method == alignment.METHOD
+            few = loose if lines_ok else alignment.estimate_gravity(image, any_count)
             own_up = None if own.up is None else rotation.T @ own.up
             few_up = rotation.T @ (WORLD_UP if own_any_count.up is None else own_any_count.up)
             records.append(
