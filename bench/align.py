@@ -174,11 +174,19 @@ def timed_estimate(rgb: np.ndarray, settings: AlignConfig) -> tuple[alignment.Gr
     return gravity, time.process_time() - start
 
 
+def at_any_count(image: np.ndarray, estimate: alignment.Gravity) -> alignment.Gravity:
+    """The estimate of `image` with min_confidence 0 and min_lines 3: `estimate` itself when
+    lines gave it (with enough segments for min_lines and min_confidence, the count does not
+    matter), else made again."""
+    if estimate.status == "ok" and estimate.method == alignment.METHOD:
+        return estimate
+    return alignment.estimate_gravity(image, AlignConfig(min_confidence=0.0, min_lines=3))
+
+
 def tilted_set(quick: bool) -> list[dict]:
     """Every estimate on the real tilted set (module docstring), one record per tilted copy."""
     rng = np.random.default_rng(15)
     unfiltered = AlignConfig(min_confidence=0.0)
-    any_count = AlignConfig(min_confidence=0.0, min_lines=3)
     records = []
     for name, kind in SCENES.items():
         rotations = tilted_copies(rng, 2)  # drawn in full either way: --quick uses a subset
@@ -186,16 +194,14 @@ def tilted_set(quick: bool) -> list[dict]:
             continue
         base = bench_copy(read_panorama(SHARED / name).rgb)
         own, _ = timed_estimate(base, AlignConfig())
-        own_any_count = alignment.estimate_gravity(base, any_count)
+        own_any_count = at_any_count(base, own)
         for index, rotation in enumerate(rotations):
             if quick and index % 2:
                 continue
             image = upright_panorama(base, rotation.T)  # its R_align is `rotation`
             gravity, seconds = timed_estimate(image, AlignConfig())
             loose = alignment.estimate_gravity(image, unfiltered)
-            # a line estimate with min_lines segments or more is the same at any count
-            lines_ok = loose.status == "ok" and loose.method == alignment.METHOD
-            few = loose if lines_ok else alignment.estimate_gravity(image, any_count)
+            few = at_any_count(image, loose)
             own_up = None if own.up is None else rotation.T @ own.up
             few_up = rotation.T @ (WORLD_UP if own_any_count.up is None else own_any_count.up)
             records.append(
