@@ -179,6 +179,13 @@ def _free_port() -> int:
         return probe.getsockname()[1]
 
 
+def ray_token(folder: Path) -> Path:
+    """A new Ray authentication token in `folder`, for RAY_AUTH_TOKEN_PATH."""
+    token = folder / "auth_token"
+    token.write_text(secrets.token_hex(32))
+    return token
+
+
 @pytest.fixture
 def ray_cluster():
     """A running Ray cluster of 2 CPUs on loopback, started as a user would start one
@@ -189,8 +196,7 @@ def ray_cluster():
     pytest.importorskip("ray")
     port = _free_port()
     temp = Path(tempfile.mkdtemp(prefix="ray-", dir="/tmp"))  # short: Ray's socket paths
-    token = temp / "auth_token"
-    token.write_text(secrets.token_hex(32))
+    token = ray_token(temp)
     environment = {
         **os.environ,
         "PYTHONPATH": str(Path(__file__).resolve().parents[1]),
@@ -282,9 +288,7 @@ def ray_run_errors(pano_dir, config_path, out, address, environment) -> list[str
 def test_a_ray_address_nobody_answers_at_is_one_error_line(tmp_path, pano_dir, config_path):
     """Ray itself retries such an address without end: the run would never finish. (The client
     has a token, so that Ray does try to connect.)"""
-    token = tmp_path / "auth_token"
-    token.write_text(secrets.token_hex(32))
-    environment = {**os.environ, "RAY_AUTH_TOKEN_PATH": str(token)}
+    environment = {**os.environ, "RAY_AUTH_TOKEN_PATH": str(ray_token(tmp_path))}
     address = f"127.0.0.1:{_free_port()}"
     errors = ray_run_errors(pano_dir, config_path, tmp_path / "out", address, environment)
     assert len(errors) == 1 and f"no Ray cluster answers at --ray-address {address}" in errors[0]
