@@ -76,6 +76,63 @@ def test_view_segments_lift_to_the_great_circles_of_their_rays():
     assert alignment.misalignment(segments, between[0])[0] < 1e-9
 
 
+EDGE_NORMAL = np.array([0.8, 0.1, 0.6]) / np.linalg.norm([0.8, 0.1, 0.6])
+
+
+def step_edge(width: int, normal: np.ndarray) -> np.ndarray:
+    """A grey panorama, 60 on one side of the great circle {p : normal . p = 0} and 170 on the
+    other, with a ramp one pixel wide across it (an anti-aliased edge)."""
+    height = width // 2
+    across = np.arcsin(np.clip(equirect_directions(width, height) @ normal, -1.0, 1.0))
+    ramp = np.clip(0.5 + across / (np.pi / height), 0.0, 1.0)
+    return np.round(60.0 + 110.0 * ramp).astype(np.uint8)
+
+
+def segment_off_its_edge(normal: np.ndarray, shift: float, turn: float, width: int):
+    """A 6-degree segment on the great circle of `normal`, moved `shift` pixels across it and
+    turned so that its ends move `turn` pixels more, one each way."""
+    pixel = 2 * np.pi / width
+    midpoint = np.cross(normal, [0.0, 1.0, 0.0])
+    midpoint /= np.linalg.norm(midpoint)
+    tangent, length = np.cross(normal, midpoint), 6.0 * DEG
+    moved = normal - shift * pixel * midpoint - (turn * pixel / (length / 2)) * tangent
+    moved /= np.linalg.norm(moved)
+    middle = midpoint + shift * pixel * normal
+    return alignment.Segments(
+        moved[None], np.array([length]), (middle / np.linalg.norm(middle))[None]
+    )
+
+
+def off_edge_px(segments: alignment.Segments, normal: np.ndarray, width: int) -> float:
+    """How far the first segment's great circle lies from the circle of `normal` at its ends,
+    at most, in pixels of a panorama `width` wide."""
+    n, midpoint, half = segments.normals[0], segments.midpoints[0], segments.lengths[0] / 2
+    tangent = np.cross(n, midpoint)
+    ends = np.cos(half) * midpoint + np.sin(half) * np.stack([tangent, -tangent])
+    ends -= np.outer(ends @ n, n)  # onto the segment's own circle
+    ends /= np.linalg.norm(ends, axis=-1, keepdims=True)
+    return float(np.abs(np.arcsin(ends @ normal)).max() / (2 * np.pi / width))
+
+
+def test_a_segment_off_its_edge_is_fitted_onto_it():
+    """LSD's line can sit a fraction of a pixel off the intensity step it follows; the fit to the
+    step's derivative puts its great circle on the edge to a few hundredths of a pixel."""
+    width = 2048
+    grey = step_edge(width, EDGE_NORMAL)
+    for shift, turn in ((0.4, 0.0), (0.2, 0.0), (0.0, 0.4), (-0.3, 0.3)):
+        segment = segment_off_its_edge(EDGE_NORMAL, shift, turn, width)
+        fitted = alignment.edge_fitted(grey, segment)
+        before, after = (off_edge_px(s, EDGE_NORMAL, width) for s in (segment, fitted))
+        assert after < 0.05 and before > 0.15, (shift, turn, before, after)
+        assert fitted.lengths[0] == segment.lengths[0]
+
+
+def test_a_segment_without_an_edge_keeps_its_circle():
+    grey = np.full((1024, 2048), 90, np.uint8)
+    segment = segment_off_its_edge(EDGE_NORMAL, 0.3, 0.0, 2048)
+    np.testing.assert_array_equal(alignment.edge_fitted(grey, segment).normals, segment.normals)
+
+
 def tilted(scene, seed: int, roll_deg: float, pitch_deg: float, yaw_deg: float):
     """A synthetic panorama (1024 wide, sRGB) whose R_align is camera_to_world(roll, pitch, yaw),
     and the true up in its frame."""
@@ -103,7 +160,9 @@ CASES = [
 def test_gravity_of_tilted_synthetic_scenes(scene, seed, roll, pitch, yaw):
     image, up = tilted(scene, seed, roll, pitch, yaw)
     gravity = alignment.estimate_gravity(image)
-    assert gravity.status == "ok" and gravity.confidence > 0.9
+    # an outdoor scene's lines running away from the camera lie in vertical planes through it,
+    # and some cross 7 degrees from up: a rival family an eighth as strong as the vertical's
+    assert gravity.status == "ok" and gravity.confidence > (0.9 if scene is synth.room else 0.85)
     assert angle_deg(gravity.up, up) < (0.15 if scene is synth.room else 0.3)
     assert gravity.tilt == pytest.approx(math.acos(up @ WORLD_UP), abs=0.3 * DEG)
     np.testing.assert_allclose(gravity.rotation @ gravity.up, WORLD_UP, atol=1e-12)

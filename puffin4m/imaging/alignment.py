@@ -6,7 +6,10 @@ rotation making it upright.
    at scale 1: the views are already anti-aliased) finds straight segments in each view; each is
    lifted to the sphere as the great circle through its end rays (unit normal n, angular length
    L). A face keeps only the segments whose midpoint is nearer its axis than any other's (none is
-   counted twice where the wider-than-90-degree views overlap).
+   counted twice where the wider-than-90-degree views overlap). For the vertical (steps 2-3),
+   each great circle is then fitted again to the intensity step along it in the grey panorama,
+   to a few hundredths of a pixel (edge_fitted); the horizon (step 4) places its circle on the
+   pixels itself.
 2. Vanishing points: a direction v is a vanishing point of the segments whose great circles pass
    through it, |n . v| ~ 0. Every direction of a half sphere grid (about 2 degrees apart) is
    scored by the length of the longest segments passing near it; the best is refined by least
@@ -79,13 +82,21 @@ from puffin4m.imaging.renderer import bilinear_equirect, render_views
 
 METHOD = "lsd-sphere-vp"  # the vertical from vanishing points of line segments
 HORIZON_METHOD = "horizon-circle"  # the axis of a horizon circle of constant latitude
-VERSION = "2.4"
+VERSION = "2.5"
 
 # (yaw, pitch) / pi of the six cube-face views
 CUBE_FACES = ((0.0, 0.0), (0.5, 0.0), (1.0, 0.0), (1.5, 0.0), (0.0, 0.5), (0.0, -0.5))
 FACE_VFOV = np.deg2rad(100.0)  # a little over 90 degrees: segments crossing a face edge survive
 VIEW_PIXELS_PER_WIDTH = 0.38  # face size / analysis width: face pixels about panorama pixels
 MIN_SEGMENT = np.deg2rad(1.5)  # shorter segments say little about direction
+EDGE_STEP = 0.5  # spacing of the samples across an edge (a segment's, a horizon's), panorama pixels
+SEGMENT_EDGE_POINTS = 16  # points along a segment at which its edge is located
+SEGMENT_EDGE_REACH = 1  # samples on either side of a segment its edge is sought within
+SEGMENT_EDGE_SIGMA = 1.0  # scale of the derivative of Gaussian across a segment, samples
+SEGMENT_MIN_EDGE = 2.0  # grey levels: a weaker step across a segment is not its edge
+SEGMENT_EDGE_SCALE = 0.3  # panorama pixels: Cauchy scale of the edge points' distance from the fit
+SEGMENT_REWEIGHTINGS = 2  # fits of a segment's edge points after the first
+MAX_REMAP_ROWS = 30000  # rows of one cv2.remap lookup (OpenCV takes fewer than 32768)
 GRID_SPACING = np.deg2rad(2.0)  # vanishing-point search grid
 VOTE_BAND = np.deg2rad(2.0)  # a segment votes for grid directions this close to its great circle
 REFINE_BANDS = np.deg2rad([2.0, 1.5, 1.0, 0.7, 0.5])  # misalignment bands of the refinements
@@ -141,7 +152,6 @@ HORIZON_DRIFT = np.deg2rad(0.5)
 # levels the edge fit starts from besides the segments' circle, the great circle first
 HORIZON_START_DIPS = np.deg2rad([0.0, -0.5, -1.0])
 HORIZON_COLUMNS = 1024  # azimuths about the circle's axis at which its edge is located
-HORIZON_STEP = 0.5  # spacing of the samples across the edge, panorama pixels
 HORIZON_EDGE_SIGMA = 2.0  # scale of the derivative of Gaussian across the edge, samples
 HORIZON_MIN_EDGE = 0.25  # columns whose edge is weaker than this share of the strong ones are out
 HORIZON_CORRELATION = np.deg2rad(1.0)  # edge positions closer than this err alike
@@ -214,6 +224,42 @@ class Horizon:
     rival_share: float  # support of the best circle with another axis, over its own
 
 
+# --- edges ---------------------------------------------------------------------------------------
+
+
+def edge_derivative(profiles: np.ndarray, sigma: float) -> np.ndarray:
+    """Derivative of Gaussian (scale `sigma` samples) along the rows of (K, J) profiles."""
+    t = np.arange(-int(np.ceil(3 * sigma)), int(np.ceil(3 * sigma)) + 1, dtype=float)
+    kernel = -t * np.exp(-0.5 * (t / sigma) ** 2)
+    kernel /= np.abs(kernel @ t)  # a unit step gives a unit peak
+    return cv2.sepFilter2D(
+        profiles.astype(np.float32),
+        cv2.CV_32F,
+        kernel[::-1].copy(),
+        np.ones(1),
+        borderType=cv2.BORDER_REPLICATE,
+    )
+
+
+def strongest_summits(slope: np.ndarray, inside: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Along the last axis of (..., J) slopes, the strongest local maximum among the samples
+    `inside` (bool, broadcast against `slope`), to a sub-sample (a parabola through it and its
+    neighbours). Returns its position in samples (...) and its slope there, 0 where none is
+    inside."""
+    samples = slope.shape[-1]
+    summit = np.zeros(slope.shape, bool)
+    summit[..., 1:-1] = (slope[..., 1:-1] >= slope[..., :-2]) & (slope[..., 1:-1] >= slope[..., 2:])
+    candidate = inside & summit
+    peak = np.argmax(np.where(candidate, slope, -np.inf), axis=-1)
+    before, at, after = (
+        np.take_along_axis(slope, np.clip(peak + k, 0, samples - 1)[..., None], -1)[..., 0]
+        for k in (-1, 0, 1)
+    )
+    curvature = before - 2 * at + after
+    shift = np.where(curvature < 0, 0.5 * (before - after) / np.minimum(curvature, -1e-12), 0.0)
+    return peak + np.clip(shift, -0.5, 0.5), np.where(candidate.any(axis=-1), at, 0.0)
+
+
 # --- segments ------------------------------------------------------------------------------------
 
 
@@ -270,6 +316,64 @@ def detect_segments(grey: np.ndarray) -> Segments:
         own = np.argmax(segments.midpoints @ axes.T, axis=1) == face
         found.append(segments.subset(own & (segments.lengths >= MIN_SEGMENT)))
     return Segments.concatenate(found)
+
+
+def planes_through_origin(points: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Unit normals (N, 3) of the weighted least-squares planes through the origin and each row
+    of points (N, K, 3), weights (N, K)."""
+    return np.linalg.eigh(np.einsum("nk,nki,nkj->nij", weights, points, points))[1][..., 0]
+
+
+def edge_fitted(grey: np.ndarray, segments: Segments) -> Segments:
+    """The segments with their great circles fitted again to the grey (H, W) panorama's edges.
+    At SEGMENT_EDGE_POINTS points along the middle nine tenths of a segment, the strongest edge
+    of its polarity (the sign of its derivative across the segment there, summed over the
+    points) within SEGMENT_EDGE_REACH samples of it is located to a sub-sample, on a derivative
+    of Gaussian across it (a step of SEGMENT_MIN_EDGE grey levels at least); the plane through
+    the origin and those edge points is the new great circle, fitted by weighted least squares
+    (weights: the edge's strength, then also a Cauchy weight of its distance from the last fit,
+    SEGMENT_REWEIGHTINGS times). LSD fits its line to a region of like gradient directions in a
+    face view; the intensity step itself stays where it is in a resampled copy, to a fraction of
+    a pixel. A segment with an edge at fewer than half its points keeps its LSD circle."""
+    if not len(segments):
+        return segments
+    height, width = grey.shape
+    pixel = np.pi / height
+    grey = grey.astype(np.float32)[..., None]  # interpolated between grey levels
+    normals, midpoints = segments.normals, segments.midpoints
+    along = ((np.arange(SEGMENT_EDGE_POINTS) + 0.5) / SEGMENT_EDGE_POINTS - 0.5) * 0.9
+    angle = along * segments.lengths[:, None]
+    tangents = np.cross(normals, midpoints)
+    points = (
+        np.cos(angle)[..., None] * midpoints[:, None] + np.sin(angle)[..., None] * tangents[:, None]
+    )
+    margin = SEGMENT_EDGE_REACH + 1 + int(np.ceil(3 * SEGMENT_EDGE_SIGMA))
+    offsets = np.arange(-margin, margin + 1) * (EDGE_STEP * pixel)
+    rays = (
+        np.cos(offsets)[:, None] * points[..., None, :]
+        + np.sin(offsets)[:, None] * normals[:, None, None, :]
+    )
+    u, v = direction_to_equirect(rays.reshape(-1, offsets.size, 3), width, height)
+    profiles = np.concatenate(
+        [
+            bilinear_equirect(grey, u[rows].astype(np.float32), v[rows].astype(np.float32))
+            for rows in np.array_split(np.arange(len(u)), -(-len(u) // MAX_REMAP_ROWS))
+        ]
+    ).reshape(len(u), offsets.size)
+    derivative = edge_derivative(profiles, SEGMENT_EDGE_SIGMA).reshape(*points.shape[:2], -1)
+    polarity = np.sign(derivative[..., margin - 1 : margin + 2].sum(axis=(1, 2)))
+    inside = np.abs(np.arange(-margin, margin + 1)) <= SEGMENT_EDGE_REACH
+    position, strength = strongest_summits(derivative * polarity[:, None, None], inside)
+    across = offsets[0] + position * (EDGE_STEP * pixel)
+    edges = np.cos(across)[..., None] * points + np.sin(across)[..., None] * normals[:, None]
+    weights = np.where(strength >= SEGMENT_MIN_EDGE, strength, 0.0)
+    fitted = planes_through_origin(edges, weights)
+    for _ in range(SEGMENT_REWEIGHTINGS):
+        distance = np.einsum("nki,ni->nk", edges, fitted) / (SEGMENT_EDGE_SCALE * pixel)
+        fitted = planes_through_origin(edges, weights / (1.0 + distance**2))
+    fitted = fitted * np.sign(np.einsum("ni,ni->n", fitted, normals))[:, None]
+    kept = ((weights > 0).sum(axis=1) >= SEGMENT_EDGE_POINTS // 2) & (polarity != 0)
+    return Segments(np.where(kept[:, None], fitted, normals), segments.lengths, midpoints)
 
 
 # --- vanishing points ----------------------------------------------------------------------------
@@ -603,20 +707,6 @@ def circle_frame(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return first, np.cross(axis, first)
 
 
-def edge_derivative(profiles: np.ndarray, sigma: float) -> np.ndarray:
-    """Derivative of Gaussian (scale `sigma` samples) along the rows of (K, J) profiles."""
-    t = np.arange(-int(np.ceil(3 * sigma)), int(np.ceil(3 * sigma)) + 1, dtype=float)
-    kernel = -t * np.exp(-0.5 * (t / sigma) ** 2)
-    kernel /= np.abs(kernel @ t)  # a unit step gives a unit peak
-    return cv2.sepFilter2D(
-        profiles.astype(np.float32),
-        cv2.CV_32F,
-        kernel[::-1].copy(),
-        np.ones(1),
-        borderType=cv2.BORDER_REPLICATE,
-    )
-
-
 @dataclass(frozen=True)
 class EdgeProfiles:
     """The grey panorama's derivative across a circle, sampled along the meridians of its axis at
@@ -632,9 +722,9 @@ class EdgeProfiles:
 
 def edge_profiles(grey: np.ndarray, axis: np.ndarray, offset: float, half: float) -> EdgeProfiles:
     """The derivative of the grey (H, W) panorama across the circle {axis . p = offset}, within
-    `half` of its latitude, at HORIZON_STEP panorama pixels."""
+    `half` of its latitude, at EDGE_STEP panorama pixels."""
     height, width = grey.shape
-    step = HORIZON_STEP * np.pi / height
+    step = EDGE_STEP * np.pi / height
     latitude = np.arcsin(offset) + np.arange(-half, half + step / 2, step)
     azimuth = np.arange(HORIZON_COLUMNS) * (2 * np.pi / HORIZON_COLUMNS)
     first, second = circle_frame(axis)
@@ -672,20 +762,12 @@ def locate_edges(
     low, high = nearest - reach, nearest + reach
     samples = profiles.slope.shape[1]
     within = (low >= 0) & (high <= samples - 1)
-    slope = profiles.slope
     index = np.arange(samples)
     interior = (index > low[:, None]) & (index < high[:, None])
-    summit = np.zeros_like(interior)
-    summit[:, 1:-1] = (slope[:, 1:-1] >= slope[:, :-2]) & (slope[:, 1:-1] >= slope[:, 2:])
-    peak = np.argmax(np.where(interior & summit, slope, -1.0), axis=1)
-    rows = np.arange(len(peak))
-    before, at, after = (slope[rows, np.clip(peak + k, 0, samples - 1)] for k in (-1, 0, 1))
-    curvature = before - 2 * at + after
-    shift = np.where(curvature < 0, 0.5 * (before - after) / np.minimum(curvature, -1e-12), 0.0)
-    edge = profiles.latitude[peak] + np.clip(shift, -0.5, 0.5) * profiles.step
-    found = within & (interior & summit).any(axis=1)
+    position, strength = strongest_summits(profiles.slope, interior)
+    edge = profiles.latitude[0] + position * profiles.step
     points = np.cos(edge)[:, None] * profiles.ring + np.sin(edge)[:, None] * profiles.axis
-    return points, np.where(found, at, 0.0)
+    return points, np.where(within, strength, 0.0)
 
 
 def fit_plane(
@@ -718,7 +800,7 @@ def settle_in_band(
     again until it moves less than HORIZON_SETTLED: a circle the edges near it fit, not one
     that depends on where the fit started. Returns its axis, offset, the edge directions (K, 3),
     their weights (K,) and the fit's curvature (fit_plane), or None where no edge follows it."""
-    step = HORIZON_STEP * np.pi / grey.shape[0]
+    step = EDGE_STEP * np.pi / grey.shape[0]
     reach = (search_samples(band, step) + np.ceil(3 * HORIZON_EDGE_SIGMA)) * step + HORIZON_DRIFT
     profiles = edge_profiles(grey, axis, offset, reach)
     for _ in range(HORIZON_ITERATIONS):
@@ -1015,13 +1097,14 @@ def from_horizon(
 
 
 def estimate_gravity(rgb: np.ndarray, settings: AlignConfig = AlignConfig()) -> Gravity:
-    """Gravity of one (H, W, 3) uint8 panorama: from its vertical lines, else from its horizon
-    (on horizon_grey when the panorama is narrower than analysis_width), else "no_structure"
-    with both reasons (the confidence is the better attempt's)."""
+    """Gravity of one (H, W, 3) uint8 panorama: from its vertical lines (the segments fitted to
+    their edges), else from its horizon (on horizon_grey when the panorama is narrower than
+    analysis_width; the pixels place the circle the segments find), else "no_structure" with
+    both reasons (the confidence is the better attempt's)."""
     grey = analysis_grey(rgb, settings.analysis_width)
     segments = detect_segments(grey)
     appearance = appearance_vertical(appearance_thumbnail(rgb))
-    vertical = line_vertical(segments, appearance)
+    vertical = line_vertical(edge_fitted(grey, segments), appearance)
     lines = from_lines(segments, vertical, settings)
     if lines.status == "ok":
         return lines
