@@ -17,7 +17,9 @@ Accuracy (the gravity error is the angle between the estimated and the true up):
   bench/results/align_reliability_any_count.png);
 - the shared panoramas as captured: each estimated at its own size, as the align stage reads it
   (a 1k file is analysed at 1k, its copy in the tilted set at 2048), beside its copy's estimate;
-- HorizonNet's tilted demo made upright, against HorizonNet's own aligned output.
+- HorizonNet's tilted demo made upright, against HorizonNet's own aligned output;
+- HorizonNet's own alignment on the rooms' tilted copies beside ours, when HORIZONNET_DIR names a
+  HorizonNet checkout (bench/horizonnet_align.py).
 Speed: decode + estimate of one file, CPU seconds on one thread (the per-core cost), median over
 interleaved rounds, at 2048x1024 (the budget: 1 s) and 4096x2048.
 """
@@ -40,6 +42,7 @@ from puffin4m.imaging import alignment, synth
 from puffin4m.imaging.panorama_io import probe, read_panorama
 from puffin4m.stages.align import upright_panorama
 
+from . import horizonnet_align
 from .common import RESULTS_DIR, interleaved, median, table, verdict
 from .panoramas import bench_panorama
 
@@ -211,6 +214,7 @@ def tilted_set(quick: bool) -> list[dict]:
                     "tilt_deg": error_deg(rotation.T @ WORLD_UP, WORLD_UP),
                     "untilted_tilt_deg": error_deg(own.up, WORLD_UP),
                     "bin": index // 2,
+                    "rotation": rotation.tolist(),
                     "status": gravity.status,
                     "method": gravity.method,
                     "confidence": gravity.confidence,
@@ -506,6 +510,61 @@ def horizonnet_pair() -> dict:
     return results
 
 
+def horizonnet_baseline(records: list[dict]) -> dict:
+    """The rooms' equivariance per tilt bin, ours and HorizonNet's (bench.horizonnet_align), on
+    the copies we estimate; and HorizonNet's on the copies we call no_structure."""
+    aligner = horizonnet_align.load_aligner()
+    if isinstance(aligner, str):
+        print(f"HorizonNet baseline: skipped ({aligner})")
+        return {"skipped": aligner}
+    rooms = [r for r in records if r["kind"] == "room"]
+    theirs, seconds = [], []
+    for name in dict.fromkeys(r["name"] for r in rooms):
+        chosen = [r for r in rooms if r["name"] == name]
+        base = bench_copy(read_panorama(SHARED / name).rgb)
+        rotations = [np.array(r["rotation"]) for r in chosen]
+        errors, spent = horizonnet_align.their_equivariance(aligner, base, rotations)
+        theirs += [(r, e) for r, e in zip(chosen, errors)]
+        seconds += spent
+    cells, rows = {}, []
+    for b, label in list(enumerate(TILT_LABELS)) + [(None, "all")]:
+        paired = [(r, e) for r, e in theirs if not math.isnan(r["equivariance_deg"])]
+        paired = [(r, e) for r, e in paired if b is None or r["bin"] == b]
+        ours = _percentiles([r["equivariance_deg"] for r, _ in paired])
+        their = _percentiles([e for _, e in paired])
+        cells[label] = {"count": len(paired), "ours_median_p90": ours, "theirs_median_p90": their}
+        rows.append([label, len(paired), *(_cell(v, 3) for v in ours + their)])
+    refused = [e for r, e in theirs if math.isnan(r["equivariance_deg"])]
+    low_tilts = [cells[label] for label in TILT_LABELS[:2]]
+    passed = all(
+        cell["ours_median_p90"][k] <= cell["theirs_median_p90"][k]
+        for cell in low_tilts
+        for k in (0, 1)
+    )
+    print(
+        table(
+            ["tilt deg", "n", "ours med", "ours p90", "HorizonNet med", "HorizonNet p90"],
+            rows,
+            f"rooms of the real tilted set, equivariance in degrees on the copies we estimate: "
+            f"ours at {SET_WIDTH}x{SET_WIDTH // 2}, HorizonNet's pano_lsd_align at "
+            f"{horizonnet_align.INPUT_SIZE[0]}x{horizonnet_align.INPUT_SIZE[1]} "
+            f"({median(seconds):.2f} CPU s per panorama)",
+        )
+    )
+    if refused:
+        print(
+            f"on the {len(refused)} copies we call no_structure, HorizonNet's median is "
+            f"{median(refused):.3f} deg"
+        )
+    print(f"ours at least as precise as HorizonNet at tilts up to 30 deg: {verdict(passed)}")
+    return {
+        "cells": cells,
+        "no_structure_copies_median_deg": median(refused) if refused else None,
+        "seconds_median": median(seconds),
+        "pass": passed,
+    }
+
+
 def estimate_file(path: str) -> None:
     """What one panorama costs the align stage: decode, then estimate."""
     alignment.estimate_gravity(read_panorama(path).rgb)
@@ -605,4 +664,6 @@ def run(quick: bool) -> dict:
     results["captured"] = as_captured(results["real"].get("records", []))
     print()
     results["horizonnet"] = horizonnet_pair()
+    print()
+    results["horizonnet_baseline"] = horizonnet_baseline(results["real"].get("records", []))
     return results
