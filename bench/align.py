@@ -513,11 +513,11 @@ def horizonnet_pair() -> dict:
 def horizonnet_baseline(records: list[dict]) -> dict:
     """The rooms' equivariance per tilt bin, ours and HorizonNet's (bench.horizonnet_align), on
     the copies we estimate; and HorizonNet's on the copies we call no_structure."""
-    aligner = horizonnet_align.load_aligner()
+    rooms = [r for r in records if r["kind"] == "room"]
+    aligner = horizonnet_align.load_aligner() if rooms else "no room copies"
     if isinstance(aligner, str):
         print(f"HorizonNet baseline: skipped ({aligner})")
         return {"skipped": aligner}
-    rooms = [r for r in records if r["kind"] == "room"]
     theirs, seconds = [], []
     for name in dict.fromkeys(r["name"] for r in rooms):
         chosen = [r for r in rooms if r["name"] == name]
