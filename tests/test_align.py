@@ -264,6 +264,10 @@ def test_two_leaning_vertical_families_are_no_structure():
     assert gravity.status == "no_structure" and gravity.up is None
     assert "vertical confidence" in gravity.reason
     assert gravity.confidence < AlignConfig().min_confidence
+    # the reason says what doubts it: the other family, 3 degrees away
+    rival = re.search(r"1 other vertical family ([0-9.]+) degrees from it", gravity.reason)
+    assert rival, gravity.reason
+    assert float(rival[1]) == pytest.approx(3.0, abs=0.2)
 
 
 def segment_family(direction, count, seed):
@@ -289,7 +293,7 @@ def test_rival_families_doubt_the_vertical_together():
         found = alignment.line_vertical(segments, WORLD_UP)
         gravity = alignment.from_lines(segments, found, AlignConfig())
         assert gravity.status == status, (len(rivals), gravity.confidence)
-        assert math.degrees(math.acos(min(1.0, abs(found[0] @ WORLD_UP)))) < 0.05
+        assert math.degrees(math.acos(min(1.0, abs(found.direction @ WORLD_UP)))) < 0.05
 
 
 def leaning_objects(count: int, lean_deg: float, seed: int) -> alignment.Segments:
@@ -313,7 +317,7 @@ def few_lines_estimates(lean_deg: float) -> tuple[np.ndarray, np.ndarray]:
         segments = leaning_objects(16, lean_deg, seed)
         found = alignment.line_vertical(segments, WORLD_UP)
         confidence.append(alignment.from_lines(segments, found, settings).confidence)
-        error.append(math.degrees(math.acos(min(1.0, abs(found[0] @ WORLD_UP)))))
+        error.append(math.degrees(math.acos(min(1.0, abs(found.direction @ WORLD_UP)))))
     return np.array(confidence), np.array(error)
 
 

@@ -196,6 +196,17 @@ class VanishingPoint:
 
 
 @dataclass(frozen=True)
+class LineVertical:
+    """The vertical of the vanishing points and what doubts it (line_vertical)."""
+
+    direction: np.ndarray  # (3,) unit, sign arbitrary
+    uncertainty: float  # standard deviation along its least certain axis, radians
+    count: int  # segments in the last band of its fit
+    rival_share: float  # support of the other vertical candidates, over its own
+    rival_angles: tuple[float, ...]  # angles between it and each other candidate, radians
+
+
+@dataclass(frozen=True)
 class Gravity:
     """The result for one panorama; rotation, up and tilt are None unless status is "ok"."""
 
@@ -1004,12 +1015,9 @@ def upright(
     )
 
 
-def line_vertical(
-    segments: Segments, appearance: np.ndarray | None
-) -> tuple[np.ndarray, float, int, float] | str:
-    """The vertical of the vanishing points (module docstring, steps 2-3): its direction, standard
-    deviation, number of segments and the rivals' share (the support of every other vanishing
-    point within AGREEMENT of the appearance vertical, over its own); or why there is none."""
+def line_vertical(segments: Segments, appearance: np.ndarray | None) -> LineVertical | str:
+    """The vertical of the vanishing points (module docstring, steps 2-3), its rivals being every
+    other vanishing point within AGREEMENT of the appearance vertical; or why there is none."""
     points = [p for p in vanishing_points(segments) if np.isfinite(p.uncertainty)]
     candidates = vertical_candidates(points, appearance)
     if not candidates:
@@ -1022,27 +1030,38 @@ def line_vertical(
         return f"{found} ({len(segments)} segments)"
     vertical, rivals = candidates[0], candidates[1:]
     direction, uncertainty, count = refine_vertical(segments, vertical.direction)
-    if rivals:
+    angles = tuple(float(np.arccos(min(1.0, abs(p.direction @ direction)))) for p in rivals)
+    if rivals and angles[0] < LEANING:  # leaning families put the vertical somewhere between
+        # them, the more likely away from the stronger one the closer their supports
         share = rivals[0].support / vertical.support
-        lean = np.arccos(min(1.0, abs(rivals[0].direction @ direction)))
-        if lean < LEANING:  # leaning families put the vertical somewhere between them, the
-            # more likely away from the stronger one the closer their supports
-            uncertainty = float(np.hypot(uncertainty, share**2 * lean))
+        uncertainty = float(np.hypot(uncertainty, share**2 * angles[0]))
     # every other family where the appearance allows the vertical could be it: together they
     # doubt it, though none might alone (an old room's walls, door and furniture, each leaning)
     rival_share = sum(p.support for p in rivals) / vertical.support
-    return direction, uncertainty, count, rival_share
+    return LineVertical(direction, uncertainty, count, rival_share, angles)
 
 
-def from_lines(
-    segments: Segments, vertical: tuple[np.ndarray, float, int, float] | str, settings: AlignConfig
-) -> Gravity:
+def doubts(vertical: LineVertical) -> str:
+    """What makes the line vertical uncertain, in words: its standard deviation and its
+    rivals."""
+    said = f"standard deviation {np.degrees(vertical.uncertainty):.2f} degrees"
+    if vertical.rival_angles:
+        angles = ", ".join(f"{np.degrees(a):.1f}" for a in vertical.rival_angles)
+        families = "family" if len(vertical.rival_angles) == 1 else "families"
+        said += (
+            f"; {len(vertical.rival_angles)} other vertical {families} {angles} degrees from it "
+            f"with {vertical.rival_share:.2f} of its support"
+        )
+    return said
+
+
+def from_lines(segments: Segments, vertical: LineVertical | str, settings: AlignConfig) -> Gravity:
     """The estimate from the line vertical (line_vertical), if it has enough segments and
     confidence."""
     if isinstance(vertical, str):
         return no_structure(vertical, len(segments))
-    direction, uncertainty, count, rival_share = vertical
-    confidence, sigma = confidence_of(METHOD, uncertainty, rival_share)
+    count = vertical.count
+    confidence, sigma = confidence_of(METHOD, vertical.uncertainty, vertical.rival_share)
     if count < settings.min_lines:
         return no_structure(
             f"only {count} segments through the vertical (need {settings.min_lines})",
@@ -1052,19 +1071,20 @@ def from_lines(
         )
     if confidence < settings.min_confidence:
         return no_structure(
-            f"vertical confidence {confidence:.2f} below {settings.min_confidence}",
+            f"vertical confidence {confidence:.2f} below {settings.min_confidence} "
+            f"({doubts(vertical)})",
             len(segments),
             count,
             confidence,
         )
-    return upright(direction, confidence, sigma, len(segments), count, METHOD)
+    return upright(vertical.direction, confidence, sigma, len(segments), count, METHOD)
 
 
 def from_horizon(
     segments: Segments,
     grey: np.ndarray,
     appearance: np.ndarray | None,
-    vertical: tuple[np.ndarray, float, int, float] | str,
+    vertical: LineVertical | str,
     settings: AlignConfig,
 ) -> Gravity:
     """The up direction as the axis of the horizon circle (module docstring, step 4), unless the
@@ -1074,12 +1094,12 @@ def from_horizon(
     horizon = find_horizon(segments, grey, appearance)
     if horizon is None:
         return no_structure("no horizon circle", len(segments), method=HORIZON_METHOD)
-    if not isinstance(vertical, str) and vertical[2] >= HORIZON_LINE_MIN:
-        apart = np.arccos(min(1.0, abs(vertical[0] @ horizon.axis)))
+    if not isinstance(vertical, str) and vertical.count >= HORIZON_LINE_MIN:
+        apart = np.arccos(min(1.0, abs(vertical.direction @ horizon.axis)))
         if apart > HORIZON_LINE_AGREEMENT:
             return no_structure(
                 f"the horizon circle is {np.degrees(apart):.1f} degrees from the vertical of "
-                f"{vertical[2]} segments",
+                f"{vertical.count} segments",
                 len(segments),
                 horizon.segments,
                 method=HORIZON_METHOD,
