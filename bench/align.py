@@ -612,7 +612,7 @@ def speed(quick: bool) -> dict:
 def as_captured(records: list[dict]) -> dict:
     """Each shared panorama estimated at its own size, as the align stage reads it, beside the
     estimate on its SET_WIDTH copy in the tilted set's `records` (a 1k file is analysed at 1k,
-    its copy at SET_WIDTH)."""
+    its copy at SET_WIDTH); the reasons of those without an estimate."""
     copy_tilt = {r["name"]: r["untilted_tilt_deg"] for r in records}
     results, rows = {}, []
     for name, kind in SCENES.items():
@@ -627,6 +627,7 @@ def as_captured(records: list[dict]) -> dict:
             "method": captured.method,
             "tilt_deg": error_deg(captured.up, WORLD_UP),
             "confidence": captured.confidence,
+            "reason": captured.reason,
             "copy_tilt_deg": copy_tilt[name],
         }
         rows.append(
@@ -651,6 +652,9 @@ def as_captured(records: list[dict]) -> dict:
                 left=2,
             )
         )
+        for name, result in results.items():
+            if result["reason"]:
+                print(f"  {name}: {result['reason']}")
     return results
 
 
