@@ -528,8 +528,11 @@ def horizonnet_baseline(records: list[dict]) -> dict:
         seconds += spent
     cells, rows = {}, []
     for b, label in list(enumerate(TILT_LABELS)) + [(None, "all")]:
-        paired = [(r, e) for r, e in theirs if not math.isnan(r["equivariance_deg"])]
-        paired = [(r, e) for r, e in paired if b is None or r["bin"] == b]
+        paired = [
+            (r, e)
+            for r, e in theirs
+            if not math.isnan(r["equivariance_deg"]) and (b is None or r["bin"] == b)
+        ]
         ours = _percentiles([r["equivariance_deg"] for r, _ in paired])
         their = _percentiles([e for _, e in paired])
         cells[label] = {"count": len(paired), "ours_median_p90": ours, "theirs_median_p90": their}

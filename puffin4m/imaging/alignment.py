@@ -383,7 +383,7 @@ def edge_fitted(grey: np.ndarray, segments: Segments) -> Segments:
         distance = np.einsum("nki,ni->nk", edges, fitted) / (SEGMENT_EDGE_SCALE * pixel)
         fitted = planes_through_origin(edges, weights / (1.0 + distance**2))
     fitted = fitted * np.sign(np.einsum("ni,ni->n", fitted, normals))[:, None]
-    kept = ((weights > 0).sum(axis=1) >= SEGMENT_EDGE_POINTS // 2) & (polarity != 0)
+    kept = (weights > 0).sum(axis=1) >= SEGMENT_EDGE_POINTS // 2
     return Segments(np.where(kept[:, None], fitted, normals), segments.lengths, midpoints)
 
 
