@@ -369,6 +369,24 @@ def test_a_lakes_level_waterline_wins_over_the_stronger_uneven_shore_top_above_i
     assert angle_deg(gravity.up, TRUE_UP) < 0.05
 
 
+def test_a_wavering_sea_horizon_wins_over_stretches_of_sharper_beach_on_a_leaning_circle():
+    """A sea horizon 0.3 degrees below the equator whose edge wavers by 0.08 degrees (haze), and
+    below it four 70-degree stretches of wet sand, 100 grey levels darker, whose sharp edge lies
+    on a circle leaning 0.8 degrees. Over all its strong columns the sand's circle is the more
+    certain fit; but its edge breaks between the stretches, and the sea's runs all round."""
+    image = sky_over_ground(2048, TRUE_UP, lambda a: -0.3 + 0.08 * np.sin(9 * a), seed=3)
+    directions = equirect_directions(2048, 1024)
+    first, second = alignment.circle_frame(TRUE_UP)
+    azimuth = np.degrees(np.arctan2(directions @ second, directions @ first)) % 90.0
+    stretch = np.clip(np.minimum(azimuth, 70.0 - azimuth) / 10.0, 0.0, 1.0)  # soft ends: no lines
+    leaning = np.degrees(np.arcsin(directions @ (rot_x(0.8 * DEG) @ TRUE_UP)))
+    sand = 100.0 * stretch * (leaning < -1.0)
+    image = np.clip(image - sand[..., None], 0, 255).astype(np.uint8)
+    gravity = alignment.estimate_gravity(image)
+    assert gravity.status == "ok" and gravity.method == alignment.HORIZON_METHOD
+    assert angle_deg(gravity.up, TRUE_UP) < 0.05
+
+
 def test_a_rival_arc_that_is_no_horizon_does_not_doubt_the_sea():
     """Texture along 40 degrees of a circle 6 degrees from a sea horizon's (rocks, a far island:
     eight segments of 5 degrees) holds half the sea's segment length, but spans too little
@@ -386,6 +404,25 @@ def test_a_rival_arc_that_is_no_horizon_does_not_doubt_the_sea():
     horizon = alignment.find_horizon(alignment.Segments.concatenate([sea, arc]), grey, TRUE_UP)
     assert horizon is not None and angle_deg(horizon.axis, TRUE_UP) < 0.05
     assert horizon.rival_share == 0.0
+
+
+def test_a_leaning_shore_below_the_sea_doubts_it_by_its_certainty_not_its_length():
+    """Below a sea horizon, a darker shore whose edge lies on a circle leaning 6 degrees, seen
+    over half the azimuths: a rival that passes the horizon's tests, with most of its segments'
+    length. Its edge runs half as far as the sea's, so its circle is the less certain, and the
+    sea's horizon stands, at a lower confidence than alone."""
+    sea = sky_over_ground(2048, TRUE_UP, 0.0, seed=3)
+    directions = equirect_directions(2048, 1024)
+    below_sea = directions @ TRUE_UP < 0
+    below_shore = directions @ (rot_x(6 * DEG) @ TRUE_UP) < np.sin(-1 * DEG)
+    image = np.clip(sea - 60.0 * (below_sea & below_shore)[..., None], 0, 255).astype(np.uint8)
+    grey = alignment.analysis_grey(image, 2048)
+    horizon = alignment.find_horizon(alignment.detect_segments(grey), grey, TRUE_UP)
+    assert horizon is not None and 0.05 < horizon.rival_share < 0.5
+    gravity = alignment.estimate_gravity(image)
+    assert gravity.status == "ok" and gravity.method == alignment.HORIZON_METHOD
+    assert angle_deg(gravity.up, TRUE_UP) < 0.05
+    assert gravity.confidence < alignment.estimate_gravity(sea).confidence
 
 
 def test_a_circle_20_degrees_from_the_vertical_of_12_lines_is_not_the_horizon():

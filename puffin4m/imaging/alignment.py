@@ -41,14 +41,15 @@ rotation making it upright.
    latitude is located, and the plane through the strong edges is fitted by weighted least
    squares (weights: edge strength and a Cauchy weight of the distance from the circle), again
    and again until it settles, in shrinking bands: the circle the edges near it fit, whichever
-   start it came from. The fit starts from the segments'
-   circle and from circles of its axis at a few dips (segments along a near edge, a beach's
-   waterline, can hold it off the sea horizon), and the most certain fit wins: water is level,
-   while a beach's waves or the tree tops above a shore are not, however strong their edge. Its
-   edge must follow the circle unbroken over a quarter of the azimuths (edges of several levels
-   joined into one circle break where they meet). A rival circle of comparable support with
-   another axis, if it passes the same tests, makes it doubtful, as a rival family of
-   near-vertical lines makes the vertical; a circle more than HORIZON_LINE_AGREEMENT from the
+   start it came from. The fit starts from the segments' circle and from circles of its axis at
+   every quarter degree of the dips allowed (segments along a near edge, a beach's waterline,
+   can hold it off the sea horizon), and the most certain fit wins, its evidence the longest
+   unbroken run of its edge: water is level, while a beach's waves or the tree tops above a
+   shore are not, however strong their edge, and a circle leaning through pieces of edges at
+   several levels is broken where they meet. Its edge must follow the circle unbroken over a
+   quarter of the azimuths. A rival circle with another axis, if it passes the same tests, makes
+   it doubtful by its certainty relative to the horizon's, as a rival family of near-vertical
+   lines makes the vertical by its support; a circle more than HORIZON_LINE_AGREEMENT from the
    vertical of a few line segments (too few to align by) is refused: an arch or a curved
    railing is a circle too, in a plane that need not be level.
 5. The sign (up, not down) is the one within 90 degrees of the panorama's own up, the only use of
@@ -59,8 +60,9 @@ rotation making it upright.
 Each estimate has a confidence: the probability that its error is below TOLERANCE, for a Gaussian
 error of the fitted standard deviation (widened by a floor for what the fit cannot see; for lines,
 also by how far the near-vertical objects scatter over the root of their count, so that a few posts
-that happen to agree are not taken for a building's hundred edges), times 1 - the rivals' support
-over its own (all the other vertical candidates; the best other circle).
+that happen to agree are not taken for a building's hundred edges), times 1 - the rivals' share
+(the support of all the other vertical candidates over its own; the certainty of the best other
+circle over its own).
 Estimates below `min_confidence` are "no_structure".
 """
 
@@ -82,7 +84,7 @@ from puffin4m.imaging.renderer import bilinear_equirect, render_views
 
 METHOD = "lsd-sphere-vp"  # the vertical from vanishing points of line segments
 HORIZON_METHOD = "horizon-circle"  # the axis of a horizon circle of constant latitude
-VERSION = "2.5"
+VERSION = "2.6"
 
 # (yaw, pitch) / pi of the six cube-face views
 CUBE_FACES = ((0.0, 0.0), (0.5, 0.0), (1.0, 0.0), (1.5, 0.0), (0.0, 0.5), (0.0, -0.5))
@@ -149,8 +151,9 @@ HORIZON_SETTLED = np.deg2rad(0.001)  # an edge fit that moves less than this has
 HORIZON_ITERATIONS = 100  # edge fits in one band, at most
 # the edge profiles reach this far beyond the search; sampled again when the fit moves half as far
 HORIZON_DRIFT = np.deg2rad(0.5)
-# levels the edge fit starts from besides the segments' circle, the great circle first
-HORIZON_START_DIPS = np.deg2rad([0.0, -0.5, -1.0])
+# levels the edge fit starts from besides the segments' circle: from the great circle down to the
+# deepest dip allowed, closer together than the fit's first band reaches
+HORIZON_START_DIPS = -np.arange(0.0, HORIZON_MAX_DIP + 1e-9, np.deg2rad(0.25))
 HORIZON_COLUMNS = 1024  # azimuths about the circle's axis at which its edge is located
 HORIZON_EDGE_SIGMA = 2.0  # scale of the derivative of Gaussian across the edge, samples
 HORIZON_MIN_EDGE = 0.25  # columns whose edge is weaker than this share of the strong ones are out
@@ -230,9 +233,8 @@ class Horizon:
     dip: float  # latitude of the circle about its axis, radians (negative: below the equator)
     cover: float  # azimuth range its segments span, radians
     segments: int  # segments running along it
-    support: float  # total angular length of its supporting points, radians
     uncertainty: float  # standard deviation of the axis along its least certain direction
-    rival_share: float  # support of the best circle with another axis, over its own
+    rival_share: float  # certainty (1 / variance) of the best circle of another axis over its own
 
 
 # --- edges ---------------------------------------------------------------------------------------
@@ -831,45 +833,6 @@ def settle_in_band(
     return axis, offset, points, weights, curvature
 
 
-def refine_horizon(
-    grey: np.ndarray, circle: Circle
-) -> tuple[np.ndarray, float, float, np.ndarray, np.ndarray]:
-    """The circle fitted again to the edge it follows in the full-resolution panorama, in the
-    shrinking HORIZON_EDGE_BANDS about it (settle_in_band): a least-squares plane through the
-    edge points of the columns (locate_edges) whose edge is strong, each weighted by its
-    strength and a Cauchy weight of its distance from the circle at half the band (segments
-    find the circle, the pixels place it). Returns the axis, the offset, the standard deviation
-    of the axis along its least certain direction, and the directions (K, 3) and inlier mask
-    (K,) of the last fit."""
-    axis, offset = circle.axis, circle.offset
-    edges, weights, curvature = np.zeros((HORIZON_COLUMNS, 3)), np.zeros(HORIZON_COLUMNS), 0.0
-    for band in HORIZON_EDGE_BANDS:
-        settled = settle_in_band(grey, axis, offset, band)
-        if settled is None:  # no edge along this circle: the last fit stands
-            break
-        axis, offset, edges, weights, curvature = settled
-    inliers = weights > 0
-    residual = np.abs(edges[inliers] @ axis - offset)
-    spread = 1.4826 * np.median(residual) if inliers.any() else np.inf
-    independent = inliers.sum() * (2 * np.pi / HORIZON_COLUMNS) / HORIZON_CORRELATION
-    uncertainty = spread / np.sqrt(max(curvature * independent, 1e-300))
-    return axis, offset, float(uncertainty), edges, inliers
-
-
-def refine_level(grey: np.ndarray, circle: Circle) -> tuple[np.ndarray, float, float, np.ndarray]:
-    """The circle refined (refine_horizon) from several starts, the circle the segments found and
-    circles of its axis at HORIZON_START_DIPS, and the most certain of the fits: the edge that
-    keeps closest to one circle over the most azimuths. Water is level, so that is the sea's
-    horizon or a lake's far waterline, not the uneven edge of a beach's waves below it or of the
-    tree tops above a shore, however strong. Returns its axis, offset, standard deviation and
-    inlier mask (K,)."""
-    starts = [circle] + [Circle(circle.axis, float(np.sin(dip))) for dip in HORIZON_START_DIPS]
-    axis, offset, uncertainty, _, inliers = min(
-        (refine_horizon(grey, start) for start in starts), key=lambda fit: fit[2]
-    )
-    return axis, offset, uncertainty, inliers
-
-
 def longest_run(inliers: np.ndarray, gap: int) -> int:
     """Columns spanned by the longest run of a circular inlier mask (K,), bridging gaps of up to
     `gap` columns."""
@@ -885,20 +848,65 @@ def longest_run(inliers: np.ndarray, gap: int) -> int:
     return int(np.bincount(run, np.where(breaks[order], 0, step[order])).max()) + 1
 
 
+def refine_horizon(
+    grey: np.ndarray, circle: Circle
+) -> tuple[np.ndarray, float, float, np.ndarray, np.ndarray]:
+    """The circle fitted again to the edge it follows in the full-resolution panorama, in the
+    shrinking HORIZON_EDGE_BANDS about it (settle_in_band): a least-squares plane through the
+    edge points of the columns (locate_edges) whose edge is strong, each weighted by its
+    strength and a Cauchy weight of its distance from the circle at half the band (segments
+    find the circle, the pixels place it). Returns the axis, the offset, the standard deviation
+    of the axis along its least certain direction, and the directions (K, 3) and inlier mask
+    (K,) of the last fit. The standard deviation counts as evidence the columns of the edge's
+    longest unbroken run: pieces of edges at other levels that a leaning circle meets here and
+    there add strong columns, but are no level edge."""
+    axis, offset = circle.axis, circle.offset
+    edges, weights, curvature = np.zeros((HORIZON_COLUMNS, 3)), np.zeros(HORIZON_COLUMNS), 0.0
+    for band in HORIZON_EDGE_BANDS:
+        settled = settle_in_band(grey, axis, offset, band)
+        if settled is None:  # no edge along this circle: the last fit stands
+            break
+        axis, offset, edges, weights, curvature = settled
+    inliers = weights > 0
+    residual = np.abs(edges[inliers] @ axis - offset)
+    spread = 1.4826 * np.median(residual) if inliers.any() else np.inf
+    run = longest_run(inliers, HORIZON_RUN_GAP) * (2 * np.pi / HORIZON_COLUMNS)
+    independent = run / HORIZON_CORRELATION
+    uncertainty = spread / np.sqrt(max(curvature * independent, 1e-300))
+    return axis, offset, float(uncertainty), edges, inliers
+
+
+def refine_level(
+    grey: np.ndarray, circle: Circle, dips: np.ndarray
+) -> tuple[np.ndarray, float, float, np.ndarray]:
+    """The circle refined (refine_horizon) from several starts, the circle the segments found and
+    circles of its axis at `dips`, and the most certain of the fits: the edge that keeps closest
+    to one circle over the longest unbroken range of azimuth. Water is level, so that is the
+    sea's horizon or a lake's far waterline, not the uneven edge of a beach's waves below it or
+    of the tree tops above a shore, however strong. Returns its axis, offset, standard deviation
+    and inlier mask (K,)."""
+    starts = [circle] + [Circle(circle.axis, float(np.sin(dip))) for dip in dips]
+    axis, offset, uncertainty, _, inliers = min(
+        (refine_horizon(grey, start) for start in starts), key=lambda fit: fit[2]
+    )
+    return axis, offset, uncertainty, inliers
+
+
 def level_edge(
-    segments: Segments, circle: Circle, grey: np.ndarray
+    segments: Segments, circle: Circle, grey: np.ndarray, dips: np.ndarray = HORIZON_START_DIPS
 ) -> tuple[np.ndarray, float, float, float] | None:
     """The circle found along `segments` (its inliers) as a level edge: its axis, offset and
-    standard deviation placed by the pixels (refine_level) and the azimuth its segments cover; or
-    None if they cover less than HORIZON_MIN_COVER or the edge runs unbroken over less than
-    HORIZON_MIN_RUN (edges of several levels joined are broken where they meet)."""
+    standard deviation placed by the pixels (refine_level, from the circle and circles of its
+    axis at `dips`) and the azimuth its segments cover; or None if they cover less than
+    HORIZON_MIN_COVER or the edge runs unbroken over less than HORIZON_MIN_RUN (edges of several
+    levels joined are broken where they meet)."""
     points, _ = sample_arcs(segments, HORIZON_SPACING)
     first, second = circle_frame(circle.axis)
     azimuth = np.arctan2(points @ second, points @ first)
     cover = np.unique(((azimuth + np.pi) // HORIZON_COVER_BIN).astype(int)).size * HORIZON_COVER_BIN
     if cover < HORIZON_MIN_COVER:
         return None
-    axis, offset, uncertainty, edge = refine_level(grey, circle)
+    axis, offset, uncertainty, edge = refine_level(grey, circle, dips)
     if longest_run(edge, HORIZON_RUN_GAP) * (2 * np.pi / HORIZON_COLUMNS) < HORIZON_MIN_RUN:
         return None
     return axis, offset, uncertainty, float(cover)
@@ -911,7 +919,10 @@ def find_horizon(
     docstring), or None: no circle near the equator of an axis within MAX_TILT of the panorama's
     up and AGREEMENT of the appearance vertical (a curved rail or an arch is a circle too), or one
     made of fewer than HORIZON_MIN_SEGMENTS segments or not a level_edge. Its rival is the best
-    circle of the other segments with an axis over HORIZON_RIVAL away that is a level edge too."""
+    circle of the other segments with an axis over HORIZON_RIVAL away that is a level edge too,
+    placed from that circle alone: the starts at other dips seek a horizon that segments along a
+    near edge hold the fit off, and from a rival's circle they would find any edge nearby (the
+    crest of a beach, sloping along the sea)."""
     if appearance is None:
         return None
     long = segments.subset(
@@ -927,22 +938,15 @@ def find_horizon(
     if edge is None:
         return None
     axis, offset, uncertainty, cover = edge
-    support = float(long.lengths[inliers].sum())
     others = long.subset(~inliers)
     rival = fit_circle(data[~inliers], others.lengths, appearance)
-    rival_support = 0.0
+    rival_share = 0.0
     if rival is not None:
-        rival_edge = level_edge(others.subset(rival[1]), rival[0], grey)
+        rival_edge = level_edge(others.subset(rival[1]), rival[0], grey, dips=np.zeros(0))
         if rival_edge is not None and np.arccos(min(1.0, rival_edge[0] @ axis)) > HORIZON_RIVAL:
-            rival_support = float(others.lengths[rival[1]].sum())
+            rival_share = (uncertainty / rival_edge[2]) ** 2
     return Horizon(
-        axis,
-        float(np.arcsin(offset)),
-        cover,
-        int(inliers.sum()),
-        support,
-        uncertainty,
-        rival_support / support,
+        axis, float(np.arcsin(offset)), cover, int(inliers.sum()), uncertainty, rival_share
     )
 
 
